@@ -1,0 +1,255 @@
+"""The ``ncds-drake`` command line: train, evaluate, certify, plot, simulate, datasets.
+
+User errors (bad input, unknown names, unreadable files) print one line and exit 1;
+unknown options exit 2. Files are only written once their content is complete.
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ncds_drake.errors import NCDSError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(h) for h in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer widths like 256,256, got {text!r}")
+    if not widths or min(widths) < 1:
+        raise argparse.ArgumentTypeError(f"layer widths must be positive, got {text!r}")
+    return widths
+
+
+def _default(cls, name: str):
+    """The dataclass default, so the CLI and the Python API cannot drift apart."""
+    return cls.__dataclass_fields__[name].default
+
+
+def write_json(data: dict, path) -> None:
+    """Write JSON atomically (a failure leaves no partial file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def cmd_train(a) -> int:
+    from ncds_drake.data import load_dataset
+    from ncds_drake.ncds import NCDSConfig
+    from ncds_drake.train import TrainConfig, train_skill
+
+    dataset = load_dataset(a.data, drop_first=a.drop_first)
+    mcfg = NCDSConfig(dim=dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+                      anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
+    tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
+                       max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
+                       progress=not a.quiet)
+    skill = train_skill(dataset, mcfg, tcfg)
+    skill.metadata["drop_first"] = a.drop_first
+    path = skill.save(a.out)
+    m = skill.metadata
+    print(f"trained {m['dataset']} (D={skill.dim}) in {m['training_seconds']:.1f} s, {m['epochs']} epochs, "
+          f"final loss {m['final_loss']:.3e} -> {path}")
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    from ncds_drake.evaluation import EvalConfig, evaluate
+    from ncds_drake.skill import Skill
+
+    skill = Skill.load(a.skill)
+    result = evaluate(skill, EvalConfig(curves=a.curves, steps=a.steps))
+    acc, c = result["accuracy"], result["contraction"]
+    u = acc["units"]
+    print(f"{a.skill}: {result['skill']} (D={result['dim']})")
+    print(f"  paper 'DTWD' (Chamfer): {acc['paper_dtwd_mean']:.3f} ± {acc['paper_dtwd_std']:.3f} {u}   "
+          f"DTW: {acc['dtw_mean']:.1f} {u}")
+    if "time_inside" in result:
+        t = result["time_inside"]
+        print(f"  time inside demo region: {t['mean']:.0f} of {t['steps']} steps (outside {t['outside_mean']:.0f})")
+    print(f"  realized ∂f/∂x: rate max {c['realized_rate_max']:+.3g}, spread max {c['realized_spread_max']:.3g}; "
+          f"designed Ĵ rate max {c['designed_rate_max']:+.3g}")
+    print(f"  neighbouring curves: {result['nearby']['pairs_that_ever_separate']:.0%} of pairs separate at some "
+          f"step; max distance ratio {result['nearby']['max_ratio']:.3g}")
+    if a.json:
+        write_json(result, a.json)
+    return 0
+
+
+def cmd_certify(a) -> int:
+    from ncds_drake.audit import AuditConfig, audit_skill
+    from ncds_drake.skill import Skill
+
+    skill = Skill.load(a.skill)
+    report = audit_skill(skill, AuditConfig(enlarge=a.enlarge, grid=a.grid, samples=a.samples, seed=a.seed))
+    print(f"{a.skill}: {report['verdict']}")
+    for name in ("demo_region", "beyond"):
+        r = report.get(name)
+        if r and r["points"]:
+            print(f"  {name:11s}: {r['points']} points, max eigenvalue {r['max_eigenvalue']:+.3g}, "
+                  f"violating {r['violation_fraction']:.1%}")
+    for w in report["worst"][:3]:
+        print(f"  worst at x = {[round(v, 3) for v in w['x']]}: {w['eigenvalue']:+.3g}")
+    q = report["quadrature"]
+    print(f"  quadrature K={q['nodes']} vs 2K: max |Δf| = {q['max_abs_error']:.2e} ({q['max_relative_error']:.1e} relative)")
+    print(f"  by construction: {report['skill']['designed_bound']} (the designed Jacobian, not ∂f/∂x)")
+    if a.json:
+        write_json(report, a.json)
+    return 3 if (a.strict and report["violations"]) else 0
+
+
+def cmd_plot(a) -> int:
+    from ncds_drake.plots import plot_contraction, plot_field, plot_loss
+    from ncds_drake.skill import Skill
+
+    skill = Skill.load(a.skill)
+    out = Path(a.out)
+    for p in (plot_field(skill, out / "field.png"), plot_contraction(skill, out / "contraction.png"),
+              plot_loss(skill, out / "loss.png")):
+        print(p)
+    return 0
+
+
+def cmd_simulate(a) -> int:
+    from ncds_drake.skill import Skill
+    from ncds_drake.systems.scenario import load_scenario
+    from ncds_drake.systems.simulate import run
+    from ncds_drake.systems.station import build_station
+
+    skill = Skill.load(a.skill)
+    scenario = load_scenario(a.scenario)
+    meshcat = None
+    if a.meshcat or a.html:
+        from pydrake.geometry import Meshcat
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}")
+    station = build_station(skill, scenario, meshcat=meshcat)
+    result = run(station, a.duration, html=a.html)
+    print(f"{scenario.name}: {result['duration']:.1f} s simulated in {result['wall_seconds']:.1f} s "
+          f"(real-time factor {result['real_time_factor']:.2f})")
+    print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
+          f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
+    if np.isfinite(result["min_clearance_m"]):
+        print(f"  minimum obstacle clearance {1e3 * result['min_clearance_m']:.1f} mm")
+    if a.html:
+        print(f"  replay: {result['html']}")
+    if a.json:
+        write_json(result, a.json)
+    return 0
+
+
+def cmd_datasets(_a) -> int:
+    from ncds_drake.data import lasa_names
+
+    print("LASA-2D shapes (use --data lasa:NAME; stack 2 or 4 as lasa:A,B or lasa:A,B,C,D for LASA-4D/8D):")
+    for name in lasa_names():
+        print(f"  {name}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from ncds_drake.audit import AuditConfig
+    from ncds_drake.contraction import ACTIVATIONS
+    from ncds_drake.evaluation import EvalConfig
+    from ncds_drake.ncds import ANCHORS, NCDSConfig as N
+    from ncds_drake.train import TrainConfig as T
+
+    p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    t = sub.add_parser("train", help="learn a skill from demonstrations")
+    t.add_argument("--data", required=True, help="dataset: lasa:NAME or lasa:NAME1,NAME2[,...] (stacked)")
+    t.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
+    t.add_argument("--hidden", type=_hidden, default=_default(N, "hidden"),
+                   help="hidden layer widths, comma-separated (default %(default)s)")
+    t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
+    t.add_argument("--epsilon", type=float, default=_default(N, "epsilon"),
+                   help="constant ε in Ĵ = −(JᵀJ + εI) (default %(default)s)")
+    t.add_argument("--anchor", default=_default(N, "anchor"), choices=ANCHORS,
+                   help="line-integral anchor (default %(default)s; see README)")
+    t.add_argument("--integrator", default=_default(N, "integrator"),
+                   help="'quadrature' (Gauss–Legendre, default) or a torchdiffeq method (dopri5, rk4, ...)")
+    t.add_argument("--nodes", type=int, default=_default(N, "nodes"), help="quadrature nodes K (default %(default)s)")
+    t.add_argument("--epochs", type=int, default=_default(T, "epochs"))
+    t.add_argument("--batch-size", type=int, default=_default(T, "batch_size"))
+    t.add_argument("--lr", type=float, default=_default(T, "lr"))
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--patience", type=int, default=_default(T, "patience"), help="early-stopping patience in epochs")
+    t.add_argument("--max-time", type=float, default=0.0, help="wall-clock budget in seconds (0: none)")
+    t.add_argument("--subsample", type=int, default=_default(T, "subsample"),
+                   help="train on every k-th sample (default %(default)s)")
+    t.add_argument("--drop-first", type=int, default=10, help="samples dropped at each demo's start")
+    t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    t.add_argument("--no-scale", action="store_true", help="train in the dataset's units, unscaled")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("evaluate", help="accuracy, time inside the demo region, contraction metrics")
+    e.add_argument("skill")
+    e.add_argument("--json", help="also write the full result as JSON")
+    e.add_argument("--curves", type=int, default=_default(EvalConfig, "curves"), help="grid integral curves")
+    e.add_argument("--steps", type=int, default=_default(EvalConfig, "steps"), help="points per grid curve")
+    e.set_defaults(func=cmd_evaluate)
+
+    c = sub.add_parser("certify", help="contraction audit of the realized field ∂f/∂x")
+    c.add_argument("skill")
+    c.add_argument("--json", help="also write the full report as JSON")
+    c.add_argument("--grid", type=int, default=_default(AuditConfig, "grid"), help="grid points per axis")
+    c.add_argument("--samples", type=int, default=_default(AuditConfig, "samples"), help="random points")
+    c.add_argument("--enlarge", type=float, default=_default(AuditConfig, "enlarge"),
+                   help="grow the demo box by this fraction")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--strict", action="store_true", help="exit 3 when a violation is found")
+    c.set_defaults(func=cmd_certify)
+
+    pl = sub.add_parser("plot", help="field, contraction heatmaps and loss curve as PNG")
+    pl.add_argument("skill")
+    pl.add_argument("--out", required=True, help="output folder")
+    pl.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("simulate", help="run a skill on the simulated Panda (Drake)")
+    s.add_argument("--skill", required=True, help="a planar (D=2) skill file")
+    s.add_argument("--scenario", default="draw_lasa",
+                   help="draw_lasa, push_recovery, obstacle, or a scenario YAML file")
+    s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    s.add_argument("--html", help="write a standalone Meshcat replay here")
+    s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
+    s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
+    s.set_defaults(func=cmd_simulate)
+
+    d = sub.add_parser("datasets", help="list the available datasets")
+    d.set_defaults(func=cmd_datasets)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except NCDSError as exc:
+        print(f"ncds-drake {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"ncds-drake {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

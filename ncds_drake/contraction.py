@@ -1,0 +1,50 @@
+"""The Jacobian network and its negative-definite form (paper eq. Jacobian_simple).
+
+Ĵ(x) = −(J_θ(x)ᵀ J_θ(x) + ε I): every eigenvalue of Ĵ is at most −ε, whatever θ is.
+Note that this bounds the *designed* Jacobian Ĵ; the field that integrates it along a
+line (``ncds.py``) has Ĵ as its Jacobian only when Ĵ is integrable, which is why
+``audit.py`` checks the realized field.
+"""
+
+import torch
+from torch import nn
+
+ACTIVATIONS = {"tanh": nn.Tanh, "softplus": nn.Softplus, "sigmoid": nn.Sigmoid, "relu": nn.ReLU}
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str) -> nn.Sequential:
+    """A plain multilayer perceptron ``in_dim → hidden… → out_dim``."""
+    layers: list[nn.Module] = []
+    width = in_dim
+    for h in hidden:
+        layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
+        width = h
+    layers.append(nn.Linear(width, out_dim))
+    return nn.Sequential(*layers)
+
+
+class JacobianNetwork(nn.Module):
+    """J_θ: R^D → R^{D×D}, the (approximate) square root of −Ĵ."""
+
+    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str):
+        super().__init__()
+        self.dim = dim
+        self.net = mlp(dim, hidden, dim * dim, activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).reshape(-1, self.dim, self.dim)
+
+
+def apply_negative_definite(J: torch.Tensor, epsilon: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Ĵ v = −(JᵀJ + diag ε) v for a batch, without forming JᵀJ.
+
+    J: (N, D, D), epsilon: (D,) or (N, D), v: (N, D) → (N, D).
+    """
+    Jv = torch.bmm(J, v.unsqueeze(-1))
+    return -(torch.bmm(J.transpose(1, 2), Jv).squeeze(-1) + epsilon * v)
+
+
+def negative_definite(J: torch.Tensor, epsilon: torch.Tensor) -> torch.Tensor:
+    """Ĵ = −(JᵀJ + diag ε) as matrices, (N, D, D) (eq. Jacobian_simple / Jacobian_epsilon_vector)."""
+    eye = torch.eye(J.shape[-1], dtype=J.dtype, device=J.device)
+    return -(J.transpose(1, 2) @ J + epsilon.unsqueeze(-1) * eye)

@@ -1,0 +1,178 @@
+"""The saved skill: one file with config, weights, preprocessing, demonstrations, metadata.
+
+A ``Skill`` is the one object the Drake layer and the CLI need. It works in the
+dataset's units (LASA: mm, mm/s) and hides the model coordinates y = (x − c)/s.
+Files are written atomically and read with ``torch.load(weights_only=True)``: nothing in
+them is unpickled as code.
+"""
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ncds_drake import __version__
+from ncds_drake.data.dataset import Dataset, Scaling
+from ncds_drake.errors import NCDSError, SkillFileError
+from ncds_drake.integrate import FIXED_STEP, rollout
+from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.validate import as_states, positive, positive_int
+
+SKILL_FORMAT = "ncds-drake-skill"
+SKILL_VERSION = 1
+
+
+def _tensors(d: dict) -> dict:
+    return {k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in d.items()}
+
+
+def _arrays(d: dict) -> dict:
+    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in d.items()}
+
+
+class Skill:
+    """A learned contractive velocity field ẋ = f(x) in the demonstrations' units."""
+
+    def __init__(self, model: NCDS, scaling: Scaling, dataset: Dataset, metadata: dict,
+                 train_config: dict | None = None):
+        self.model = model.eval()
+        self.scaling = scaling
+        self.dataset = dataset
+        self.metadata = dict(metadata)
+        self.train_config = dict(train_config or {})
+        self._sync_scaling()
+
+    def _sync_scaling(self):
+        dtype = next(self.model.parameters()).dtype
+        self._center = torch.as_tensor(self.scaling.center, dtype=dtype)
+        self._scale = float(self.scaling.scale)
+
+    @property
+    def dim(self) -> int:
+        return self.model.config.dim
+
+    @property
+    def config(self) -> NCDSConfig:
+        return self.model.config
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._center.dtype
+
+    @property
+    def target(self) -> np.ndarray:
+        """The equilibrium in the dataset's units (for ``anchor="learned"``, the initial x0)."""
+        return self.dataset.target.copy()
+
+    def to(self, dtype: torch.dtype) -> "Skill":
+        """A copy of this skill computing in ``dtype`` (e.g. float64 for audits)."""
+        model = NCDS(dataclasses.replace(self.config))
+        model.load_state_dict(self.model.state_dict())
+        return Skill(model.to(dtype), self.scaling, self.dataset, self.metadata, self.train_config)
+
+    # The field in the dataset's units: ẋ = s · f((x − c) / s).
+    def field(self, x: torch.Tensor) -> torch.Tensor:
+        """f(x) for a torch batch (B, D) in the dataset's units; differentiable."""
+        return self._scale * self.model((x - self._center) / self._scale)
+
+    def _batch(self, x, name="state") -> tuple[torch.Tensor, bool]:
+        arr, single = as_states(x, self.dim, name)
+        return torch.from_numpy(arr).to(self.dtype), single
+
+    def velocity(self, x) -> np.ndarray:
+        """ẋ = f(x) for one state (D,) or a batch (B, D); returns the same leading shape."""
+        xt, single = self._batch(x)
+        with torch.inference_mode():
+            v = self.field(xt).numpy().astype(np.float64)
+        return v[0] if single else v
+
+    def jacobian(self, x) -> np.ndarray:
+        """∂f/∂x of the realized field by autograd: (D, D) or (B, D, D)."""
+        xt, single = self._batch(x)
+        J = jacobian_of(self.field, xt).detach().numpy().astype(np.float64)
+        return J[0] if single else J
+
+    def rollout(self, x0, steps: int, dt=None, method: str = "rk4") -> np.ndarray:
+        """Integral curves from x0 (D,) or (B, D): (steps + 1, D) or (B, steps + 1, D).
+
+        ``dt`` defaults to the demonstrations' mean sampling interval; a (B,) array gives
+        each start its own step (fixed-step methods). ``method`` is ``rk4``/``midpoint``/
+        ``euler`` or any torchdiffeq method (``dopri5``, …).
+        """
+        xt, single = self._batch(x0, "x0")
+        steps = positive_int(steps, "steps")
+        if dt is None:
+            dt = self.dataset.dt
+        elif np.ndim(dt) == 0:
+            dt = positive(dt, "dt")
+        else:
+            dt = np.asarray(dt, dtype=np.float64).reshape(-1)
+            if dt.shape != (len(xt),) or not np.all(dt > 0) or method not in FIXED_STEP:
+                raise NCDSError(f"dt must be a positive number or, for {FIXED_STEP}, a positive "
+                                f"array of shape ({len(xt)},); got shape {dt.shape} with method {method!r}")
+            dt = torch.from_numpy(dt).to(self.dtype).unsqueeze(-1)
+        with torch.inference_mode():
+            path = rollout(self.field, xt, steps, dt, method).numpy().astype(np.float64)
+        if not np.all(np.isfinite(path)):
+            raise NCDSError(f"the rollout left the finite range (dt={dt} may be too large for {method})")
+        return path[0] if single else path
+
+    # Files.
+    def to_dict(self) -> dict:
+        return {"format": SKILL_FORMAT, "version": SKILL_VERSION, "ncds_drake_version": __version__,
+                "model_config": self.config.to_dict(), "train_config": self.train_config,
+                "state_dict": {k: v.detach().cpu().float() for k, v in self.model.state_dict().items()},
+                "scaling": {"center": torch.as_tensor(self.scaling.center), "scale": float(self.scaling.scale)},
+                "dataset": _tensors(self.dataset.to_arrays()), "metadata": self.metadata}
+
+    def save(self, path) -> Path:
+        """Write the skill atomically: a crash mid-write never leaves a broken file at ``path``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(self.to_dict(), f)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Skill":
+        """Read a skill file; any problem is one :class:`SkillFileError` naming the file."""
+        path = Path(path)
+        if not path.is_file():
+            raise SkillFileError(path, "no such skill file")
+        try:
+            d = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+            raise SkillFileError(path, f"not a readable skill file (truncated, corrupt or foreign): "
+                                       f"{type(exc).__name__}") from None
+        if not isinstance(d, dict) or d.get("format") != SKILL_FORMAT:
+            raise SkillFileError(path, "not an ncds-drake skill file")
+        if int(d.get("version", -1)) > SKILL_VERSION:
+            raise SkillFileError(path, f"skill file version {d['version']} is newer than this "
+                                       f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
+        try:
+            model = NCDS(NCDSConfig(**d["model_config"]))
+            model.load_state_dict(d["state_dict"])
+            scaling = Scaling(d["scaling"]["center"].numpy().astype(np.float64), float(d["scaling"]["scale"]))
+            dataset = Dataset.from_arrays(_arrays(d["dataset"]))
+            return cls(model, scaling, dataset, d["metadata"], d.get("train_config"))
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise SkillFileError(path, f"skill file is incomplete or inconsistent: {exc}") from None
+
+
+def jacobian_of(field, x: torch.Tensor) -> torch.Tensor:
+    """Row-by-row autograd Jacobian (B, D, D) of a batched field whose rows are independent."""
+    x = x.detach().requires_grad_(True)
+    with torch.enable_grad():
+        y = field(x)
+        rows = [torch.autograd.grad(y[:, i].sum(), x, retain_graph=i < y.shape[1] - 1)[0]
+                for i in range(y.shape[1])]
+    return torch.stack(rows, dim=1)

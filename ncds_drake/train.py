@@ -1,0 +1,121 @@
+"""Training: fit an NCDS to demonstrated velocities (velocity MSE, Adam, minibatches).
+
+The loss is L_vel = 1/N Σ ‖ẋ_i − f(x_i)‖² in model coordinates (paper Sec. NCDS). Training
+stops early when the epoch loss has not improved for ``patience`` epochs, restores the
+best weights, and raises :class:`TrainingError` on a non-finite loss, so a failed run
+never reaches a skill file.
+"""
+
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+from tqdm.auto import tqdm
+
+from ncds_drake.data.dataset import Dataset, Scaling
+from ncds_drake.errors import NCDSError
+from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.skill import Skill
+
+
+class TrainingError(NCDSError):
+    """Training diverged or produced no usable model."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (saved inside the skill file)."""
+
+    epochs: int = 300
+    batch_size: int = 128
+    lr: float = 3e-3
+    seed: int = 0
+    patience: int = 40          # epochs without relative improvement ≥ min_delta
+    min_delta: float = 1e-3
+    max_time: float = 0.0       # wall-clock budget in seconds; 0 means none
+    device: str = "cpu"
+    scale: bool = True          # train in scaled coordinates (remembered by the skill)
+    subsample: int = 4          # use every k-th demonstration sample
+    progress: bool = True
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "patience", "subsample"):
+            if int(getattr(self, name)) < 1:
+                raise NCDSError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not self.lr > 0:
+            raise NCDSError(f"lr must be > 0, got {self.lr}")
+        if self.max_time < 0:
+            raise NCDSError(f"max_time must be >= 0 seconds, got {self.max_time}")
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu`` by default; ``cuda`` only when asked for and present."""
+    if name == "cpu":
+        return torch.device("cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise NCDSError(f"device {name!r} was asked for, but no CUDA device is available; use --device cpu")
+        return torch.device(name)
+    raise NCDSError(f"unknown device {name!r}; expected 'cpu' or 'cuda[:N]'")
+
+
+def fit(model: NCDS, x: torch.Tensor, xdot: torch.Tensor, cfg: TrainConfig) -> dict:
+    """Minimise the velocity MSE of ``model`` on (x, ẋ); returns the loss history."""
+    generator = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 1e-2)
+    best, best_state, stale, losses = float("inf"), None, 0, []
+    start = time.perf_counter()
+    bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False, mininterval=0.5)
+    for _epoch in bar:
+        perm = torch.randperm(len(x), generator=generator).to(x.device)
+        total = 0.0
+        for idx in perm.split(cfg.batch_size):
+            loss = torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1))
+            if not torch.isfinite(loss):
+                raise TrainingError(f"training diverged: the loss became {loss.item()} "
+                                    f"(try a smaller --lr than {cfg.lr})")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        epoch_loss = total / len(x)
+        losses.append(epoch_loss)
+        sched.step()
+        bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
+        if epoch_loss < best * (1 - cfg.min_delta):
+            best, stale = epoch_loss, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+        if stale >= cfg.patience or (cfg.max_time and time.perf_counter() - start > cfg.max_time):
+            break
+    bar.close()
+    if best_state is None:
+        raise TrainingError("training produced no finite loss")
+    model.load_state_dict(best_state)
+    return {"losses": losses, "best_loss": best, "epochs": len(losses),
+            "seconds": time.perf_counter() - start}
+
+
+def train_skill(dataset: Dataset, model_config: NCDSConfig | None = None,
+                train_config: TrainConfig | None = None) -> Skill:
+    """Learn a :class:`Skill` from a preprocessed dataset (paper Sec. NCDS, block B)."""
+    cfg = train_config or TrainConfig()
+    mcfg = model_config or NCDSConfig(dim=dataset.dim)
+    if mcfg.dim != dataset.dim:
+        raise NCDSError(f"model dimension {mcfg.dim} does not match the dataset's D={dataset.dim}")
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    scaling = Scaling.fit(dataset) if cfg.scale else Scaling.identity(dataset.dim)
+    x, xdot = dataset.stacked()
+    x, xdot = x[::cfg.subsample], xdot[::cfg.subsample]
+    to_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+    model = NCDS(mcfg, target=to_t(scaling.to_model(dataset.target))).to(device)
+    history = fit(model, to_t(scaling.to_model(x)), to_t(xdot / scaling.scale), cfg)
+    metadata = {"dataset": dataset.name, "units": dataset.units, "samples": int(len(x)),
+                "training_seconds": float(history["seconds"]), "final_loss": float(history["best_loss"]),
+                "epochs": int(history["epochs"]), "loss_history": [float(v) for v in history["losses"]],
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return Skill(model.cpu(), scaling, dataset, metadata, train_config=asdict(cfg))
+
