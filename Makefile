@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.ncds-drake-installed
 DEMO   ?= demo_output
 SHAPE  ?= Angle
 
-.PHONY: install test test-all demo bench clean
+.PHONY: install test test-all demo bench skill clean
 
 install: $(STAMP)
 
@@ -33,11 +33,18 @@ demo: $(STAMP)
 	  $(VENV)/bin/ncds-drake certify $$out/skill.skill --json $$out/certificate.json && \
 	  $(VENV)/bin/ncds-drake plot $$out/skill.skill --out $$out || exit 1; \
 	done
-	@echo "demo written to $(DEMO)/"
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/angle.skill --scenario draw_lasa \
+	  --html $(DEMO)/draw_lasa.html --json $(DEMO)/draw_lasa.json
+	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html in a browser for the replay)"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_speed.py
 	$(PY) benchmarks/bench_accuracy.py
+	$(PY) benchmarks/bench_sim.py
+
+# The bundled default skill that the Drake examples use (pinned anchor: exact target).
+skill: $(STAMP)
+	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
 
 clean:
 	rm -rf $(VENV) $(DEMO) build *.egg-info

@@ -6,14 +6,11 @@ unknown options exit 2. Files are only written once their content is complete.
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from ncds_drake.errors import NCDSError
+from ncds_drake.files import atomic_write
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,16 +35,7 @@ def _default(cls, name: str):
 
 def write_json(data: dict, path) -> None:
     """Write JSON atomically (a failure leaves no partial file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(path, lambda f: json.dump(data, f, indent=2))
 
 
 def cmd_train(a) -> int:
@@ -146,7 +134,7 @@ def cmd_simulate(a) -> int:
           f"(real-time factor {result['real_time_factor']:.2f})")
     print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
           f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
-    if np.isfinite(result["min_clearance_m"]):
+    if result["min_clearance_m"] is not None:
         print(f"  minimum obstacle clearance {1e3 * result['min_clearance_m']:.1f} mm")
     if a.html:
         print(f"  replay: {result['html']}")

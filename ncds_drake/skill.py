@@ -7,8 +7,6 @@ them is unpickled as code.
 """
 
 import dataclasses
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +15,7 @@ import torch
 from ncds_drake import __version__
 from ncds_drake.data.dataset import Dataset, Scaling
 from ncds_drake.errors import NCDSError, SkillFileError
+from ncds_drake.files import atomic_write
 from ncds_drake.integrate import FIXED_STEP, rollout
 from ncds_drake.ncds import NCDS, NCDSConfig
 from ncds_drake.validate import as_states, positive, positive_int
@@ -130,17 +129,7 @@ class Skill:
 
     def save(self, path) -> Path:
         """Write the skill atomically: a crash mid-write never leaves a broken file at ``path``."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(self.to_dict(), f)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return atomic_write(path, lambda f: torch.save(self.to_dict(), f), binary=True)
 
     @classmethod
     def load(cls, path) -> "Skill":

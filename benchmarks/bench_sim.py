@@ -1,0 +1,103 @@
+"""The Drake scenarios against the issue's targets, with the bundled Angle skill
+(models/skills/angle.skill, `pinned` anchor):
+
+- draw_lasa: final TCP error ≤ 5 mm from the mapped target; path within the paper's
+  metric ≤ 5 mm of the mapped demonstration;
+- push_recovery: a 20 N push for 0.2 s; the hand ends within 5 mm of the unperturbed
+  run's end, and the distance between the two runs shrinks over time;
+- obstacle: minimum clearance > 0 over 25 starts on a grid around the demos, all reach
+  the target (within 5 mm);
+- real-time factor ≥ 1.0 for 10 s of draw_lasa (plant 1 kHz, field 200 Hz), without and
+  with Meshcat (recording the replay).
+Run: python benchmarks/bench_sim.py [--skill FILE] [--grid 5]
+"""
+
+import argparse
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+from _common import table, write_report
+from ncds_drake.errors import NCDSError
+from ncds_drake.skill import Skill
+from ncds_drake.systems.scenario import load_scenario
+from ncds_drake.systems.simulate import run
+from ncds_drake.systems.station import build_station
+
+DEFAULT = Path(__file__).resolve().parent.parent / "models" / "skills" / "angle.skill"
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--skill", default=str(DEFAULT))
+    p.add_argument("--grid", type=int, default=5, help="obstacle starts: grid × grid")
+    a = p.parse_args()
+    skill = Skill.load(a.skill)
+    rows = []
+
+    draw = run(build_station(skill, load_scenario("draw_lasa")))
+    rows += [["draw_lasa: final error", f"{draw['final_error_mm']:.2f} mm", "≤ 5 mm", verdict(draw["final_error_mm"] <= 5)],
+             ["draw_lasa: path vs mapped demo (paper 'DTWD')", f"{draw['path_paper_dtwd_mm']:.2f} mm", "≤ 5 mm",
+              verdict(draw["path_paper_dtwd_mm"] <= 5)],
+             ["draw_lasa: real-time factor, no Meshcat (10 s)", f"{draw['real_time_factor']:.2f}", "≥ 1.0",
+              verdict(draw["real_time_factor"] >= 1)]]
+
+    from pydrake.geometry import Meshcat
+    meshcat = Meshcat(port=0)
+    shown = run(build_station(skill, load_scenario("draw_lasa"), meshcat=meshcat))
+    rows.append(["draw_lasa: real-time factor, Meshcat + recording (10 s)", f"{shown['real_time_factor']:.2f}", "",
+                 "reported"])
+
+    pushed_scn = load_scenario("push_recovery")
+    pushed = run(build_station(skill, pushed_scn))
+    calm = run(build_station(skill, dataclasses.replace(pushed_scn, push_force=[0.0, 0.0, 0.0])))
+    gap = np.linalg.norm(np.array(pushed["tcp_path"]) - np.array(calm["tcp_path"]), axis=1)
+    t = np.array(pushed["times"])
+    after = t >= pushed_scn.push_start + pushed_scn.push_duration
+    peak = int(np.argmax(np.where(after, gap, -1)))
+    shrinking = bool(np.all(np.diff(gap[peak:]) <= 1e-6))
+    rows += [["push_recovery: largest gap to the unpushed run", f"{1e3 * gap[peak]:.1f} mm at t = {t[peak]:.2f} s", "", ""],
+             ["push_recovery: gap at the end", f"{1e3 * gap[-1]:.2f} mm", "≤ 5 mm", verdict(1e3 * gap[-1] <= 5)],
+             ["push_recovery: gap shrinks monotonically after its peak", "yes" if shrinking else
+              f"no (grows by up to {1e3 * max(0.0, np.max(np.diff(gap[peak:]))):.3f} mm per 10 ms)", "shrinks",
+              verdict(shrinking)]]
+
+    scn = load_scenario("obstacle")
+    lo, hi = skill.dataset.bounds()
+    pad = 0.1 * (hi - lo)
+    gx, gy = np.meshgrid(np.linspace(lo[0] - pad[0], hi[0] + pad[0], a.grid),
+                         np.linspace(lo[1] - pad[1], hi[1] + pad[1], a.grid))
+    start0 = skill.dataset.positions[scn.start_demo][0]
+    clearances, errors, refused = [], [], 0
+    for x in np.stack([gx.ravel(), gy.ravel()], axis=1):
+        try:
+            station = build_station(skill, dataclasses.replace(scn, start_offset=(x - start0).tolist()))
+        except NCDSError:
+            refused += 1   # a start inside the (inflated) obstacle
+            continue
+        r = run(station)
+        clearances.append(r["min_clearance_m"])
+        errors.append(r["final_error_mm"])
+        print(f"  start {np.round(x, 1)}: clearance {1e3 * r['min_clearance_m']:.1f} mm, "
+              f"final error {r['final_error_mm']:.2f} mm", flush=True)
+    n = len(clearances)
+    rows += [[f"obstacle: min clearance over {n} grid starts ({refused} refused: inside the obstacle)",
+              f"{1e3 * min(clearances):.1f} mm", "> 0", verdict(min(clearances) > 0)],
+             ["obstacle: starts reaching the target (≤ 5 mm)", f"{sum(e <= 5 for e in errors)} of {n}",
+              f"{n} of {n}", verdict(all(e <= 5 for e in errors))],
+             ["obstacle: worst final error", f"{max(errors):.2f} mm", "", ""]]
+    body = table(["measurement", "value", "target", ""], rows)
+    body += (f"\n\nSkill: `{os.path.relpath(a.skill)}` ({skill.metadata.get('dataset')}, anchor `{skill.config.anchor}`), mapped "
+             f"{draw['scale_m_per_unit'] * 1e3:.2f} mm per LASA mm onto the table. Clearance is the TCP's "
+             "horizontal distance to the cylinder's surface; the modulation keeps a 25 mm margin for the finger pads.")
+    write_report("simulation", "Drake scenarios on the simulated Panda", body)
+
+
+if __name__ == "__main__":
+    main()

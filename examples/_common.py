@@ -1,0 +1,31 @@
+"""What every example shares: get a skill (given, or the bundled default), run a scenario."""
+
+import argparse
+import json
+from pathlib import Path
+
+from ncds_drake.skill import Skill
+from ncds_drake.systems.scenario import load_scenario
+from ncds_drake.systems.simulate import run
+from ncds_drake.systems.station import build_station
+
+DEFAULT_SKILL = Path(__file__).resolve().parent.parent / "models" / "skills" / "angle.skill"
+
+
+def main(scenario_name: str, doc: str) -> dict:
+    p = argparse.ArgumentParser(description=doc)
+    p.add_argument("--skill", default=str(DEFAULT_SKILL), help="planar skill file (default: bundled Angle)")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--html", help="write the Meshcat replay here")
+    p.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
+    a = p.parse_args()
+    meshcat = None
+    if a.meshcat or a.html:
+        from pydrake.geometry import Meshcat
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}")
+    station = build_station(Skill.load(a.skill), load_scenario(scenario_name), meshcat=meshcat)
+    result = run(station, a.duration, html=a.html)
+    summary = {k: v for k, v in result.items() if k not in ("times", "tcp_path", "mapped_demo")}
+    print(json.dumps(summary, indent=2))
+    return result
