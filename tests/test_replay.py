@@ -81,8 +81,8 @@ def test_replay_renders_in_a_browser(line_skill, tmp_path):
     subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
                     f"--user-data-dir={tmp_path / 'profile'}", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-                    "--window-size=800,600", "--virtual-time-budget=6000", f"--screenshot={shot}",
-                    (tmp_path / "replay.html").as_uri()], capture_output=True, timeout=120, check=False)
+                    "--window-size=800,600", "--timeout=8000", f"--screenshot={shot}",
+                    (tmp_path / "replay.html").as_uri()], capture_output=True, timeout=90, check=False)
     image = plt.imread(shot)[..., :3]
     assert image.shape[:2] == (600, 800)
     assert image.std() > 0.03                       # not blank
