@@ -5,9 +5,7 @@ import json
 from pathlib import Path
 
 from ncds_drake.skill import Skill
-from ncds_drake.systems.scenario import load_scenario
-from ncds_drake.systems.simulate import run
-from ncds_drake.systems.station import build_station
+from ncds_drake.systems.simulate import simulate
 
 DEFAULT_SKILL = Path(__file__).resolve().parent.parent / "models" / "skills" / "angle.skill"
 
@@ -19,13 +17,7 @@ def main(scenario_name: str, doc: str) -> dict:
     p.add_argument("--html", help="write the Meshcat replay here")
     p.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
     a = p.parse_args()
-    meshcat = None
-    if a.meshcat or a.html:
-        from pydrake.geometry import Meshcat
-        meshcat = Meshcat()
-        print(f"Meshcat: {meshcat.web_url()}")
-    station = build_station(Skill.load(a.skill), load_scenario(scenario_name), meshcat=meshcat)
-    result = run(station, a.duration, html=a.html)
+    result = simulate(Skill.load(a.skill), scenario_name, a.duration, html=a.html, meshcat=a.meshcat)
     summary = {k: v for k, v in result.items() if k not in ("times", "tcp_path", "mapped_demo")}
     print(json.dumps(summary, indent=2))
     return result

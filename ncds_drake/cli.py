@@ -117,20 +117,12 @@ def cmd_plot(a) -> int:
 
 def cmd_simulate(a) -> int:
     from ncds_drake.skill import Skill
-    from ncds_drake.systems.scenario import load_scenario
-    from ncds_drake.systems.simulate import run
-    from ncds_drake.systems.station import build_station
+    from ncds_drake.systems.simulate import simulate
 
-    skill = Skill.load(a.skill)
-    scenario = load_scenario(a.scenario)
-    meshcat = None
-    if a.meshcat or a.html:
-        from pydrake.geometry import Meshcat
-        meshcat = Meshcat()
-        print(f"Meshcat: {meshcat.web_url()}")
-    station = build_station(skill, scenario, meshcat=meshcat)
-    result = run(station, a.duration, html=a.html)
-    print(f"{scenario.name}: {result['duration']:.1f} s simulated in {result['wall_seconds']:.1f} s "
+    result = simulate(Skill.load(a.skill), a.scenario, a.duration, html=a.html, meshcat=a.meshcat)
+    if "meshcat_url" in result:
+        print(f"Meshcat: {result['meshcat_url']}")
+    print(f"{result['scenario']}: {result['duration']:.1f} s simulated in {result['wall_seconds']:.1f} s "
           f"(real-time factor {result['real_time_factor']:.2f})")
     print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
           f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")

@@ -4,11 +4,13 @@ paper's metric against the mapped demonstration, obstacle clearance, real-time f
 import time
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.metrics import paper_dtwd
-from ncds_drake.systems.station import Station
+from ncds_drake.systems.scenario import Scenario, load_scenario
+from ncds_drake.systems.station import Station, build_station
 from ncds_drake.systems.visualization import draw_trace, save_replay
 
 
@@ -63,4 +65,21 @@ def run(station: Station, duration: float | None = None, html=None) -> dict:
         meshcat.PublishRecording()
         if html:
             result["html"] = str(save_replay(meshcat, html))
+    return result
+
+
+def simulate(skill, scenario, duration: float | None = None, html=None, meshcat: bool = False) -> dict:
+    """Build the station for ``skill`` in ``scenario`` (a Scenario or a name/path) and run it.
+
+    Meshcat is started when it is asked for or when a replay ``html`` file is wanted; its
+    address is in the result (``meshcat_url``). Nothing waits for a browser.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    viewer = None
+    if meshcat or html:
+        viewer = Meshcat()
+    result = run(build_station(skill, scenario, meshcat=viewer), duration, html=html)
+    if viewer is not None:
+        result["meshcat_url"] = viewer.web_url()
     return result
