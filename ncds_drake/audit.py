@@ -123,6 +123,8 @@ def audit_skill(skill: Skill, cfg: AuditConfig | None = None) -> dict:
     points, _ = audit_points(lo, hi, AuditConfig(grid=2, samples=500, seed=cfg.seed + 1))
     report["quadrature"] = quadrature_error(skill, points)
     report["skill"] = {"dataset": skill.metadata.get("dataset"), "dim": skill.dim,
-                       "anchor": skill.config.anchor, "epsilon": skill.config.epsilon,
-                       "designed_bound": f"eigenvalues of Ĵ <= -{skill.config.epsilon:g} by construction"}
+                       "anchor": skill.config.anchor, "regulariser": skill.config.regulariser,
+                       "jacobian": skill.config.jacobian,
+                       "designed_bound": "sym(Ĵ) = −(JᵀJ + diag ε) with ε > 0 "
+                                         f"({skill.config.regulariser}) is negative definite by construction"}
     return report

@@ -45,6 +45,7 @@ def cmd_train(a) -> int:
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
     mcfg = NCDSConfig(dim=dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap, jacobian=a.jacobian,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
     tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
@@ -148,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     from ncds_drake.audit import AuditConfig
     from ncds_drake.contraction import ACTIVATIONS
     from ncds_drake.evaluation import EvalConfig
-    from ncds_drake.ncds import ANCHORS, NCDSConfig as N
+    from ncds_drake.ncds import ANCHORS, JACOBIANS, NCDSConfig as N
+    from ncds_drake.regularisation import REGULARISERS
     from ncds_drake.train import TrainConfig as T
 
     p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
@@ -162,6 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
     t.add_argument("--epsilon", type=float, default=_default(N, "epsilon"),
                    help="constant ε in Ĵ = −(JᵀJ + εI) (default %(default)s)")
+    t.add_argument("--reg", default=_default(N, "regulariser"), choices=REGULARISERS,
+                   help="regularisation of ε (default %(default)s)")
+    t.add_argument("--beta", type=float, default=_default(N, "beta"), help="weight β of the spread loss")
+    t.add_argument("--spread-cap", type=float, default=_default(N, "spread_cap"),
+                   help="cap of each spread-loss term (keeps the loss bounded below)")
+    t.add_argument("--jacobian", default=_default(N, "jacobian"), choices=JACOBIANS,
+                   help="symmetric (default) or asymmetric (symmetric + skew-symmetric part)")
     t.add_argument("--anchor", default=_default(N, "anchor"), choices=ANCHORS,
                    help="line-integral anchor (default %(default)s; see README)")
     t.add_argument("--integrator", default=_default(N, "integrator"),

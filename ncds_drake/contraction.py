@@ -48,3 +48,23 @@ def negative_definite(J: torch.Tensor, epsilon: torch.Tensor) -> torch.Tensor:
     """Ĵ = −(JᵀJ + diag ε) as matrices, (N, D, D) (eq. Jacobian_simple / Jacobian_epsilon_vector)."""
     eye = torch.eye(J.shape[-1], dtype=J.dtype, device=J.device)
     return -(J.transpose(1, 2) @ J + epsilon.unsqueeze(-1) * eye)
+
+
+class SkewNetwork(nn.Module):
+    """A(x) = −A(x)ᵀ from D(D−1)/2 network outputs (paper eq. assym_jac, for any D ≥ 2).
+
+    Adding A to Ĵ leaves its symmetric part, and so every bound on it, unchanged.
+    """
+
+    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str):
+        super().__init__()
+        self.dim = dim
+        self.net = mlp(dim, hidden, dim * (dim - 1) // 2, activation)
+        self.register_buffer("rows", torch.triu_indices(dim, dim, offset=1)[0], persistent=False)
+        self.register_buffer("cols", torch.triu_indices(dim, dim, offset=1)[1], persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        upper = self.net(x)
+        A = upper.new_zeros(len(x), self.dim, self.dim)
+        A[:, self.rows, self.cols] = upper
+        return A - A.transpose(1, 2)

@@ -18,11 +18,14 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from ncds_drake.contraction import ACTIVATIONS, JacobianNetwork, apply_negative_definite, negative_definite
+from ncds_drake.contraction import (ACTIVATIONS, JacobianNetwork, SkewNetwork, apply_negative_definite,
+                                    negative_definite)
 from ncds_drake.errors import NCDSError
 from ncds_drake.integrate import ODEINT_METHODS, line_integral
+from ncds_drake.regularisation import REGULARISERS, make_regulariser
 
 ANCHORS = ("target", "learned", "pinned")
+JACOBIANS = ("symmetric", "asymmetric")
 
 
 @dataclass
@@ -32,7 +35,11 @@ class NCDSConfig:
     dim: int
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "tanh"
-    epsilon: float = 1e-2           # the constant ε of eq. Jacobian_simple
+    epsilon: float = 1e-2           # ε of eq. Jacobian_simple (the start value when learned)
+    regulariser: str = "constant"   # see regularisation.py
+    beta: float = 1e-2              # weight β of the spread loss
+    spread_cap: float = 2.0         # cap c of the spread loss (model units, 1/s)
+    jacobian: str = "symmetric"     # "symmetric" or "asymmetric" (plus a skew part)
     anchor: str = "target"          # "target", "learned" or "pinned"
     integrator: str = "quadrature"  # "quadrature" or a torchdiffeq method ("dopri5", "rk4", …)
     nodes: int = 16                 # Gauss–Legendre nodes K (or fixed steps for rk4/euler)
@@ -49,6 +56,14 @@ class NCDSConfig:
             raise NCDSError(f"unknown activation {self.activation!r}; expected one of {sorted(ACTIVATIONS)}")
         if not self.epsilon > 0:
             raise NCDSError(f"epsilon must be > 0 for Ĵ to be negative definite, got {self.epsilon}")
+        if self.regulariser not in REGULARISERS:
+            raise NCDSError(f"unknown regulariser {self.regulariser!r}; expected one of {REGULARISERS}")
+        if self.jacobian not in JACOBIANS:
+            raise NCDSError(f"unknown Jacobian form {self.jacobian!r}; expected one of {JACOBIANS}")
+        if self.jacobian == "asymmetric" and self.dim < 2:
+            raise NCDSError("an asymmetric Jacobian needs D >= 2 (there is no skew-symmetric part in 1-D)")
+        if not (self.beta >= 0 and self.spread_cap > 0):
+            raise NCDSError(f"beta must be >= 0 and spread_cap > 0, got {self.beta} and {self.spread_cap}")
         if self.anchor not in ANCHORS:
             raise NCDSError(f"unknown anchor {self.anchor!r}; expected one of {ANCHORS}")
         if self.integrator != "quadrature" and self.integrator not in ODEINT_METHODS:
@@ -84,14 +99,29 @@ class NCDS(nn.Module):
             self.xdot0 = nn.Parameter(torch.zeros(D))
         else:
             self.register_buffer("xdot0", torch.zeros(D))
-        self.register_buffer("epsilon", torch.full((D,), float(config.epsilon)))
+        self.regulariser = make_regulariser(config.regulariser, D, config.epsilon, config.beta,
+                                            config.spread_cap, config.activation)
+        self.skew_net = (SkewNetwork(D, config.hidden, config.activation)
+                         if config.jacobian == "asymmetric" else None)
+
+    def epsilon(self, x: torch.Tensor) -> torch.Tensor:
+        """ε at x: (D,) when it does not depend on x, else (N, D); always > 0."""
+        return self.regulariser(x)
 
     def jacobian_hat(self, x: torch.Tensor) -> torch.Tensor:
-        """The designed Jacobian Ĵ(x) = −(J_θᵀJ_θ + εI), (N, D, D); not the realized ∂f/∂x."""
-        return negative_definite(self.jacobian_net(x), self.epsilon)
+        """The designed Jacobian Ĵ(x) = −(J_θᵀJ_θ + diag ε) [+ A(x)], (N, D, D); not ∂f/∂x."""
+        J = negative_definite(self.jacobian_net(x), self.epsilon(x))
+        return J if self.skew_net is None else J + self.skew_net(x)
+
+    def regularisation_loss(self, x: torch.Tensor) -> torch.Tensor:
+        """L_ε of the regulariser at the batch x (0 for ``constant``)."""
+        return self.regulariser.loss(x, self.jacobian_hat)
 
     def _jacobian_vector(self, points: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        return apply_negative_definite(self.jacobian_net(points), self.epsilon, v)
+        out = apply_negative_definite(self.jacobian_net(points), self.epsilon(points), v)
+        if self.skew_net is not None:
+            out = out + torch.bmm(self.skew_net(points), v.unsqueeze(-1)).squeeze(-1)
+        return out
 
     def forward(self, x: torch.Tensor, integrator: str | None = None, nodes: int | None = None) -> torch.Tensor:
         """Velocity f(x) for a batch x (B, D); ``integrator``/``nodes`` override the config."""

@@ -1,6 +1,7 @@
 """Training: fit an NCDS to demonstrated velocities (velocity MSE, Adam, minibatches).
 
-The loss is L_vel = 1/N Σ ‖ẋ_i − f(x_i)‖² in model coordinates (paper Sec. NCDS). Training
+The loss is L_vel = 1/N Σ ‖ẋ_i − f(x_i)‖² in model coordinates (paper Sec. NCDS), plus the
+regulariser's L_ε (``regularisation.py``; 0 for constant ε). Training
 stops early when the epoch loss has not improved for ``patience`` epochs, restores the
 best weights, and raises :class:`TrainingError` on a non-finite loss, so a failed run
 never reaches a skill file.
@@ -71,7 +72,7 @@ def fit(model: NCDS, x: torch.Tensor, xdot: torch.Tensor, cfg: TrainConfig) -> d
         perm = torch.randperm(len(x), generator=generator).to(x.device)
         total = 0.0
         for idx in perm.split(cfg.batch_size):
-            loss = torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1))
+            loss = torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1)) + model.regularisation_loss(x[idx])
             if not torch.isfinite(loss):
                 raise TrainingError(f"training diverged: the loss became {loss.item()} "
                                     f"(try a smaller --lr than {cfg.lr})")

@@ -1,0 +1,98 @@
+"""Regularisation of ε in Ĵ = −(J_θᵀJ_θ + diag ε) (paper Sec. Regularization).
+
+- ``constant``: ε fixed (vanilla NCDS, eq. Jacobian_simple);
+- ``state-independent``: a learned vector, εᵢ = ε̂ᵢ² + 1e-10, with the spread loss
+  L_ε = −β Σₙ |ε₁ − εₙ|² (eq. Jacobian_epsilon_vector, eq. loss_function);
+- ``state-dependent``: ε = g_δ(x)² + 1e-10 from a network, same loss averaged over the batch;
+- ``eigenvalue``: ε fixed, and the spread loss on the eigenvalues of Ĵ at the batch points,
+  −β Σₙ |λ₁ − λₙ|² with λ₁ the largest (eq. loss_function_eigen_decomposition), through
+  ``eigvalsh`` (about D³ work per point, back-propagated).
+
+On its own the spread loss is unbounded below (ε can grow without end). We cap it: each
+pair term is min(|·|², c²) with c = ``spread_cap``, so L_ε ≥ −β (D−1) c² and a spread
+beyond c earns nothing more.
+"""
+
+import torch
+from torch import nn
+
+from ncds_drake.contraction import mlp
+
+REGULARISERS = ("constant", "state-independent", "state-dependent", "eigenvalue")
+FLOOR = 1e-10
+
+
+def capped_spread_loss(values: torch.Tensor, beta: float, cap: float) -> torch.Tensor:
+    """−β Σₙ min(|v₁ − vₙ|², cap²), averaged over leading batch dimensions; values (..., D)."""
+    gaps = (values[..., :1] - values[..., 1:]).pow(2).clamp(max=cap * cap)
+    return -beta * gaps.sum(-1).mean()
+
+
+class ConstantEpsilon(nn.Module):
+    """ε fixed; no loss."""
+
+    def __init__(self, dim: int, epsilon: float):
+        super().__init__()
+        self.register_buffer("epsilon", torch.full((dim,), float(epsilon)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.epsilon
+
+    def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
+        return x.new_zeros(())
+
+
+class EigenvalueSpread(ConstantEpsilon):
+    """ε fixed; the spread loss acts on the eigenvalues of Ĵ (symmetric part) at x."""
+
+    def __init__(self, dim: int, epsilon: float, beta: float, cap: float):
+        super().__init__(dim, epsilon)
+        self.beta, self.cap = beta, cap
+
+    def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
+        J = jacobian_hat(x)
+        eig = torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2))).flip(-1)  # λ₁ = largest first
+        return capped_spread_loss(eig, self.beta, self.cap)
+
+
+class StateIndependentEpsilon(nn.Module):
+    """A learned vector εᵢ = ε̂ᵢ² + 1e-10, started at the constant ε."""
+
+    def __init__(self, dim: int, epsilon: float, beta: float, cap: float):
+        super().__init__()
+        self.eps_hat = nn.Parameter(torch.full((dim,), float(epsilon) ** 0.5))
+        self.beta, self.cap = beta, cap
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.eps_hat.pow(2) + FLOOR
+
+    def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
+        return capped_spread_loss(self(x), self.beta, self.cap)
+
+
+class StateDependentEpsilon(nn.Module):
+    """ε(x) = g_δ(x)² + 1e-10 from a small network, started near the constant ε."""
+
+    def __init__(self, dim: int, epsilon: float, beta: float, cap: float, hidden=(32, 32), activation="tanh"):
+        super().__init__()
+        self.net = mlp(dim, tuple(hidden), dim, activation)
+        with torch.no_grad():
+            self.net[-1].weight.mul_(0.01)
+            self.net[-1].bias.fill_(float(epsilon) ** 0.5)
+        self.beta, self.cap = beta, cap
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).pow(2) + FLOOR
+
+    def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
+        return capped_spread_loss(self(x), self.beta, self.cap)
+
+
+def make_regulariser(name: str, dim: int, epsilon: float, beta: float, cap: float, activation: str) -> nn.Module:
+    if name == "constant":
+        return ConstantEpsilon(dim, epsilon)
+    if name == "eigenvalue":
+        return EigenvalueSpread(dim, epsilon, beta, cap)
+    if name == "state-independent":
+        return StateIndependentEpsilon(dim, epsilon, beta, cap)
+    return StateDependentEpsilon(dim, epsilon, beta, cap, activation=activation)
