@@ -45,7 +45,7 @@ def cmd_train(a) -> int:
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
     mcfg = NCDSConfig(dim=dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
-                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap, jacobian=a.jacobian,
+                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
     tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
@@ -136,6 +136,19 @@ def cmd_simulate(a) -> int:
     return 0
 
 
+def cmd_experiment(a) -> int:
+    from ncds_drake.experiments import run_experiment
+
+    out = a.out or f"docs/results/{a.name}"
+    command = " ".join(["ncds-drake", "experiment", a.name] + (["--quick"] if a.quick else [])
+                       + ([f"--seeds {a.seeds}"] if a.seeds != 1 else []))
+    path = run_experiment(a.name, out, seeds=a.seeds, backend=a.backend, workers=a.workers, quick=a.quick,
+                          address=a.address, command=command)
+    print(path.read_text())
+    print(f"written to {Path(out)}/")
+    return 0
+
+
 def cmd_datasets(_a) -> int:
     from ncds_drake.data import lasa_names
 
@@ -149,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ncds_drake.audit import AuditConfig
     from ncds_drake.contraction import ACTIVATIONS
     from ncds_drake.evaluation import EvalConfig
-    from ncds_drake.ncds import ANCHORS, JACOBIANS, NCDSConfig as N
+    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS, NCDSConfig as N
     from ncds_drake.regularisation import REGULARISERS
     from ncds_drake.train import TrainConfig as T
 
@@ -164,13 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
     t.add_argument("--epsilon", type=float, default=_default(N, "epsilon"),
                    help="constant ε in Ĵ = −(JᵀJ + εI) (default %(default)s)")
+    t.add_argument("--model", default=_default(N, "model"), choices=MODELS,
+                   help="ncds (default), or the ablation baselines mlp / node (Neural ODE)")
     t.add_argument("--reg", default=_default(N, "regulariser"), choices=REGULARISERS,
                    help="regularisation of ε (default %(default)s)")
     t.add_argument("--beta", type=float, default=_default(N, "beta"), help="weight β of the spread loss")
     t.add_argument("--spread-cap", type=float, default=_default(N, "spread_cap"),
                    help="cap of each spread-loss term (keeps the loss bounded below)")
     t.add_argument("--jacobian", default=_default(N, "jacobian"), choices=JACOBIANS,
-                   help="symmetric (default) or asymmetric (symmetric + skew-symmetric part)")
+                   help="symmetric (default), asymmetric (+ skew part) or unconstrained (ablation)")
     t.add_argument("--anchor", default=_default(N, "anchor"), choices=ANCHORS,
                    help="line-integral anchor (default %(default)s; see README)")
     t.add_argument("--integrator", default=_default(N, "integrator"),
@@ -222,6 +237,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
     s.set_defaults(func=cmd_simulate)
+
+    x = sub.add_parser("experiment", help="run one of the paper's experiments (a sweep) and write its report")
+    x.add_argument("name", help="regularisation, lasa-contraction or symmetry")
+    x.add_argument("--seeds", type=int, default=1)
+    x.add_argument("--backend", default="local", choices=["local", "ray"])
+    x.add_argument("--workers", type=int, default=1, help="local processes (default 1: torch uses all cores)")
+    x.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
+    x.add_argument("--out", help="output folder (default docs/results/NAME)")
+    x.add_argument("--quick", action="store_true", help="a minutes-long smoke run with tiny networks")
+    x.set_defaults(func=cmd_experiment)
 
     d = sub.add_parser("datasets", help="list the available datasets")
     d.set_defaults(func=cmd_datasets)

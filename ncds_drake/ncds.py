@@ -25,7 +25,8 @@ from ncds_drake.integrate import ODEINT_METHODS, line_integral
 from ncds_drake.regularisation import REGULARISERS, make_regulariser
 
 ANCHORS = ("target", "learned", "pinned")
-JACOBIANS = ("symmetric", "asymmetric")
+JACOBIANS = ("symmetric", "asymmetric", "unconstrained")
+MODELS = ("ncds", "mlp", "node")
 
 
 @dataclass
@@ -39,7 +40,8 @@ class NCDSConfig:
     regulariser: str = "constant"   # see regularisation.py
     beta: float = 1e-2              # weight β of the spread loss
     spread_cap: float = 2.0         # cap c of the spread loss (model units, 1/s)
-    jacobian: str = "symmetric"     # "symmetric" or "asymmetric" (plus a skew part)
+    jacobian: str = "symmetric"     # "symmetric", "asymmetric" (plus a skew part) or "unconstrained"
+    model: str = "ncds"             # "ncds", or the baselines "mlp" / "node" (fields.py)
     anchor: str = "target"          # "target", "learned" or "pinned"
     integrator: str = "quadrature"  # "quadrature" or a torchdiffeq method ("dopri5", "rk4", …)
     nodes: int = 16                 # Gauss–Legendre nodes K (or fixed steps for rk4/euler)
@@ -60,6 +62,8 @@ class NCDSConfig:
             raise NCDSError(f"unknown regulariser {self.regulariser!r}; expected one of {REGULARISERS}")
         if self.jacobian not in JACOBIANS:
             raise NCDSError(f"unknown Jacobian form {self.jacobian!r}; expected one of {JACOBIANS}")
+        if self.model not in MODELS:
+            raise NCDSError(f"unknown model {self.model!r}; expected one of {MODELS}")
         if self.jacobian == "asymmetric" and self.dim < 2:
             raise NCDSError("an asymmetric Jacobian needs D >= 2 (there is no skew-symmetric part in 1-D)")
         if not (self.beta >= 0 and self.spread_cap > 0):
@@ -109,7 +113,12 @@ class NCDS(nn.Module):
         return self.regulariser(x)
 
     def jacobian_hat(self, x: torch.Tensor) -> torch.Tensor:
-        """The designed Jacobian Ĵ(x) = −(J_θᵀJ_θ + diag ε) [+ A(x)], (N, D, D); not ∂f/∂x."""
+        """The designed Jacobian Ĵ(x) = −(J_θᵀJ_θ + diag ε) [+ A(x)], (N, D, D); not ∂f/∂x.
+
+        ``unconstrained`` (ablation): Ĵ = J_θ(x) itself, with no negativity.
+        """
+        if self.config.jacobian == "unconstrained":
+            return self.jacobian_net(x)
         J = negative_definite(self.jacobian_net(x), self.epsilon(x))
         return J if self.skew_net is None else J + self.skew_net(x)
 
@@ -118,6 +127,8 @@ class NCDS(nn.Module):
         return self.regulariser.loss(x, self.jacobian_hat)
 
     def _jacobian_vector(self, points: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        if self.config.jacobian == "unconstrained":
+            return torch.bmm(self.jacobian_net(points), v.unsqueeze(-1)).squeeze(-1)
         out = apply_negative_definite(self.jacobian_net(points), self.epsilon(points), v)
         if self.skew_net is not None:
             out = out + torch.bmm(self.skew_net(points), v.unsqueeze(-1)).squeeze(-1)

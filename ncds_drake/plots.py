@@ -31,14 +31,13 @@ def _demos(ax, skill: Skill):
     ax.plot(*skill.target[:2], marker="*", color="red", ms=12, ls="none", label="target")
 
 
-def plot_field(skill: Skill, path, n: int = 60, box_enlarge: float = 0.5, steps: int | None = None,
-               title: str | None = None) -> Path:
+def draw_field(ax, skill: Skill, n: int = 60, box_enlarge: float = 0.5, steps: int | None = None,
+               title: str | None = None, legend: bool = True) -> None:
     """Streamlines of f, demonstrations (black), integral curves from the demo starts (orange)
-    and from the plot corners (green)."""
+    and from the plot corners (green), on ``ax``."""
     gx, gy, points, lo, hi = _plane(skill, n, box_enlarge)
     v = skill.velocity(points)
     speed = np.linalg.norm(v[:, :2], axis=1).reshape(gx.shape)
-    fig, ax = plt.subplots(figsize=(6, 5.4))
     ax.streamplot(gx, gy, v[:, 0].reshape(gx.shape), v[:, 1].reshape(gx.shape), color=speed,
                   cmap="Greys", density=1.4, linewidth=0.7, arrowsize=0.8)
     _demos(ax, skill)
@@ -54,10 +53,31 @@ def plot_field(skill: Skill, path, n: int = 60, box_enlarge: float = 0.5, steps:
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_title(title or f"{skill.metadata.get('dataset', 'skill')}: NCDS field ({skill.config.anchor} anchor)")
+    ax.set_title(title or f"{skill.metadata.get('dataset', 'skill')}: NCDS field ({skill.config.anchor} anchor)",
+                 fontsize=9)
     ax.set_xlabel(f"x₁ [{skill.dataset.units}]")
     ax.set_ylabel(f"x₂ [{skill.dataset.units}]")
-    ax.legend(loc="best", fontsize=7)
+    if legend:
+        ax.legend(loc="best", fontsize=7)
+
+
+def plot_field(skill: Skill, path, **kw) -> Path:
+    """One skill's field (see :func:`draw_field`) as a PNG."""
+    fig, ax = plt.subplots(figsize=(6, 5.4))
+    draw_field(ax, skill, **kw)
+    return _save(fig, path)
+
+
+def plot_fields(skills: list[Skill], titles: list[str], path, columns: int = 4, caption: str = "") -> Path:
+    """Several skills' fields side by side (the paper's ablation figures)."""
+    rows = int(np.ceil(len(skills) / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.8 * rows), squeeze=False)
+    for ax, skill, title in zip(axes.ravel(), skills, titles):
+        draw_field(ax, skill, n=40, title=title, legend=False)
+    for ax in axes.ravel()[len(skills):]:
+        ax.axis("off")
+    if caption:
+        fig.text(0.01, 0.005, caption, fontsize=7, color="grey")
     return _save(fig, path)
 
 

@@ -15,9 +15,10 @@ import torch
 from ncds_drake import __version__
 from ncds_drake.data.dataset import Dataset, Scaling
 from ncds_drake.errors import NCDSError, SkillFileError
+from ncds_drake.fields import build_field
 from ncds_drake.files import atomic_write
 from ncds_drake.integrate import FIXED_STEP, rollout
-from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.ncds import NCDSConfig
 from ncds_drake.validate import as_states, positive, positive_int
 
 SKILL_FORMAT = "ncds-drake-skill"
@@ -35,7 +36,7 @@ def _arrays(d: dict) -> dict:
 class Skill:
     """A learned contractive velocity field ẋ = f(x) in the demonstrations' units."""
 
-    def __init__(self, model: NCDS, scaling: Scaling, dataset: Dataset, metadata: dict,
+    def __init__(self, model, scaling: Scaling, dataset: Dataset, metadata: dict,
                  train_config: dict | None = None):
         self.model = model.eval()
         self.scaling = scaling
@@ -68,7 +69,7 @@ class Skill:
 
     def to(self, dtype: torch.dtype) -> "Skill":
         """A copy of this skill computing in ``dtype`` (e.g. float64 for audits)."""
-        model = NCDS(dataclasses.replace(self.config))
+        model = build_field(dataclasses.replace(self.config))
         model.load_state_dict(self.model.state_dict())
         return Skill(model.to(dtype), self.scaling, self.dataset, self.metadata, self.train_config)
 
@@ -148,7 +149,7 @@ class Skill:
             raise SkillFileError(path, f"skill file version {d['version']} is newer than this "
                                        f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
         try:
-            model = NCDS(NCDSConfig(**d["model_config"]))
+            model = build_field(NCDSConfig(**d["model_config"]))
             model.load_state_dict(d["state_dict"])
             scaling = Scaling(d["scaling"]["center"].numpy().astype(np.float64), float(d["scaling"]["scale"]))
             dataset = Dataset.from_arrays(_arrays(d["dataset"]))

@@ -9,14 +9,20 @@ never reaches a skill file.
 
 import time
 from dataclasses import asdict, dataclass
+from typing import Callable
 
+import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from ncds_drake.data.dataset import Dataset, Scaling
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.fields import build_field
+from ncds_drake.integrate import rollout
+from ncds_drake.ncds import NCDSConfig
 from ncds_drake.skill import Skill
+
+NODE_SEGMENT = 8  # samples per Neural-ODE training segment
 
 
 class TrainingError(NCDSError):
@@ -60,8 +66,35 @@ def resolve_device(name: str) -> torch.device:
     raise NCDSError(f"unknown device {name!r}; expected 'cpu' or 'cuda[:N]'")
 
 
-def fit(model: NCDS, x: torch.Tensor, xdot: torch.Tensor, cfg: TrainConfig) -> dict:
-    """Minimise the velocity MSE of ``model`` on (x, ẋ); returns the loss history."""
+def velocity_loss(model, x: torch.Tensor, xdot: torch.Tensor) -> Callable:
+    """L_vel + L_ε on a minibatch of samples (paper Sec. NCDS)."""
+    def batch_loss(idx):
+        return torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1)) + model.regularisation_loss(x[idx])
+    return batch_loss
+
+
+def segment_loss(model, starts: torch.Tensor, paths: torch.Tensor, dt: torch.Tensor) -> Callable:
+    """Neural-ODE loss: RK4 from each segment's start, positions matched along the segment."""
+    def batch_loss(idx):
+        pred = rollout(model, starts[idx], paths.shape[1], dt[idx])
+        return torch.mean((pred[:, 1:] - paths[idx]).pow(2).sum(-1))
+    return batch_loss
+
+
+def demo_segments(positions: list, times: list, length: int, stride: int):
+    """Windows of ``length`` + 1 samples (every ``stride``-th sample) from each demonstration."""
+    starts, paths, dts = [], [], []
+    for p, t in zip(positions, times):
+        p, t = p[::stride], t[::stride]
+        for i in range(0, len(p) - length):
+            starts.append(p[i])
+            paths.append(p[i + 1:i + 1 + length])
+            dts.append(np.mean(np.diff(t[i:i + 1 + length])))
+    return np.array(starts), np.array(paths), np.array(dts)[:, None]
+
+
+def fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
+    """Minimise ``batch_loss`` over minibatches of ``n`` samples; returns the loss history."""
     generator = torch.Generator(device="cpu").manual_seed(cfg.seed)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 1e-2)
@@ -69,10 +102,10 @@ def fit(model: NCDS, x: torch.Tensor, xdot: torch.Tensor, cfg: TrainConfig) -> d
     start = time.perf_counter()
     bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False, mininterval=0.5)
     for _epoch in bar:
-        perm = torch.randperm(len(x), generator=generator).to(x.device)
+        perm = torch.randperm(n, generator=generator)
         total = 0.0
         for idx in perm.split(cfg.batch_size):
-            loss = torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1)) + model.regularisation_loss(x[idx])
+            loss = batch_loss(idx)
             if not torch.isfinite(loss):
                 raise TrainingError(f"training diverged: the loss became {loss.item()} "
                                     f"(try a smaller --lr than {cfg.lr})")
@@ -80,7 +113,7 @@ def fit(model: NCDS, x: torch.Tensor, xdot: torch.Tensor, cfg: TrainConfig) -> d
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
-        epoch_loss = total / len(x)
+        epoch_loss = total / n
         losses.append(epoch_loss)
         sched.step()
         bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
@@ -109,12 +142,18 @@ def train_skill(dataset: Dataset, model_config: NCDSConfig | None = None,
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     scaling = Scaling.fit(dataset) if cfg.scale else Scaling.identity(dataset.dim)
-    x, xdot = dataset.stacked()
-    x, xdot = x[::cfg.subsample], xdot[::cfg.subsample]
     to_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
-    model = NCDS(mcfg, target=to_t(scaling.to_model(dataset.target))).to(device)
-    history = fit(model, to_t(scaling.to_model(x)), to_t(xdot / scaling.scale), cfg)
-    metadata = {"dataset": dataset.name, "units": dataset.units, "samples": int(len(x)),
+    model = build_field(mcfg, target=to_t(scaling.to_model(dataset.target))).to(device)
+    if mcfg.model == "node":
+        starts, paths, dt = demo_segments([scaling.to_model(p) for p in dataset.positions], dataset.times,
+                                          NODE_SEGMENT, cfg.subsample)
+        n, batch_loss = len(starts), segment_loss(model, to_t(starts), to_t(paths), to_t(dt))
+    else:
+        x, xdot = dataset.stacked()
+        x, xdot = x[::cfg.subsample], xdot[::cfg.subsample]
+        n, batch_loss = len(x), velocity_loss(model, to_t(scaling.to_model(x)), to_t(xdot / scaling.scale))
+    history = fit(model, n, batch_loss, cfg)
+    metadata = {"dataset": dataset.name, "units": dataset.units, "samples": int(n),
                 "training_seconds": float(history["seconds"]), "final_loss": float(history["best_loss"]),
                 "epochs": int(history["epochs"]), "loss_history": [float(v) for v in history["losses"]],
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

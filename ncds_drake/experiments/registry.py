@@ -1,0 +1,225 @@
+"""The experiments: which tasks each one runs and how its results become a report.
+
+Paper figures are quoted from the extended NCDS paper's tables; the report sets ours
+beside them, mean ± std over seeds, and names the command that made it.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.experiments.backend import run_tasks
+from ncds_drake.experiments.task import Task, run_task
+from ncds_drake.files import atomic_write
+
+FIVE = ["Angle", "Multi_Models_1", "Line", "Sharpc", "Sine"]
+REGS = ["constant", "state-independent", "state-dependent", "eigenvalue"]
+
+
+@dataclass
+class Experiment:
+    title: str
+    tasks: Callable[[int, bool], list[Task]]
+    report: Callable[[list[dict], Path], str]
+
+
+def _ms(values) -> str:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    return "–" if v.size == 0 else f"{v.mean():.3g} ± {v.std():.2g}"
+
+
+def _group(results, *keys):
+    out = {}
+    for r in results:
+        out.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return out
+
+
+def _table(header, rows) -> str:
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+                     + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
+
+
+def _violin(results, by: str, labels: list[str], title: str, path: Path, command: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    data = [np.concatenate([r["time_inside"] for r in results if r[by] == lab]) for lab in labels]
+    fig, ax = plt.subplots(figsize=(1.8 * len(labels) + 2, 4))
+    ax.violinplot(data, showmedians=True)
+    for i, d in enumerate(data, start=1):
+        ax.plot(np.full(len(d), i) + np.random.default_rng(i).uniform(-0.08, 0.08, len(d)), d, "k.", ms=2)
+    ax.set_xticks(range(1, len(labels) + 1), labels)
+    ax.set_ylabel("time steps inside the demonstration region")
+    ax.set_title(title, fontsize=10)
+    fig.text(0.01, 0.01, command, fontsize=6, color="grey")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# regularisation: paper Table contraction_reg_metric and Fig. regularization_comparison_violin.
+PAPER_REG = {"constant": (-0.010, 1.393), "state-independent": (-0.012, 2.489),
+             "state-dependent": (-1e-4, 0.796), "eigenvalue": (-1e-4, 0.801)}
+
+
+def _reg_tasks(seeds, quick):
+    return [Task("lasa:Angle", reg, {"regulariser": reg}, s, quick) for reg in REGS for s in range(seeds)]
+
+
+def _reg_report(results, out: Path, command: str) -> str:
+    rows = []
+    for reg in REGS:
+        rs = [r for r in results if r["variant"] == reg]
+        rate, spread = PAPER_REG[reg]
+        rows.append([reg, _ms(r["designed_rate_max"] for r in rs), rate, _ms(r["designed_spread_max"] for r in rs),
+                     spread, _ms(np.mean(r["time_inside"]) for r in rs), _ms(r["paper_dtwd"] for r in rs),
+                     _ms(r["realized_rate_max"] for r in rs), _ms(r["realized_violation_fraction"] for r in rs)])
+    _violin(results, "variant", REGS, "LASA Angle: time inside the demo region per integral curve",
+            out / "time_inside_violin.png", command)
+    return _table(["regulariser", "rate (Ĵ, max)", "paper", "spread (Ĵ, max)", "paper", "time inside (mean)",
+                   "paper 'DTWD' [mm]", "realized λmax (∂f/∂x)", "realized violating fraction"], rows) + (
+        "\n\nRate and spread are of the designed Ĵ on a grid over the demo box grown by 50% (1/s, the same in model and "
+        "dataset units), as in the paper's table; the last two columns audit the field the code computes. The paper reports "
+        "time inside only relative to constant (+276%, +100%, +13%). Figure: time_inside_violin.png.")
+
+
+# lasa-contraction: paper Table contraction_comparison (time steps outside, 100 curves × 1000 points).
+PAPER_OUTSIDE = {"constant": [516, 436, 445, 490, 439], "state-independent": [135, 105, 255, 209, 176]}
+
+
+def _lc_tasks(seeds, quick):
+    return [Task(f"lasa:{shape}", reg, {"regulariser": reg}, s, quick)
+            for reg in PAPER_OUTSIDE for shape in FIVE for s in range(seeds)]
+
+
+def _lc_report(results, out: Path, command: str) -> str:
+    rows = []
+    for reg, paper in PAPER_OUTSIDE.items():
+        cells = []
+        for shape, p in zip(FIVE, paper):
+            rs = [r for r in results if r["variant"] == reg and r["data"] == f"lasa:{shape}"]
+            cells.append(f"{_ms(r['time_outside_mean'] for r in rs)} ({p})")
+        rows.append([reg, *cells])
+    accuracy = [[reg, *[_ms(r["paper_dtwd"] for r in results if r["variant"] == reg and r["data"] == f"lasa:{s}")
+                        for s in FIVE]] for reg in PAPER_OUTSIDE]
+    _violin(results, "variant", list(PAPER_OUTSIDE), "Five LASA shapes: time inside per integral curve",
+            out / "time_inside_violin.png", command)
+    return (_table(["regulariser", *FIVE], rows)
+            + "\n\nAverage time steps outside the data region (lower is better); the paper's figure in brackets.\n\n"
+            + _table(["paper 'DTWD' [mm]", *FIVE], accuracy))
+
+
+# symmetry: paper Table contraction_asy_metric.
+PAPER_SYM = {("Angle", "symmetric"): (-0.034, 2.489), ("Angle", "asymmetric"): (-0.006, 0.362),
+             ("Sine", "symmetric"): (-0.042, 1.457), ("Sine", "asymmetric"): (-0.003, 0.439)}
+
+
+def _sym_tasks(seeds, quick):
+    return [Task(f"lasa:{shape}", form, {"jacobian": form, "regulariser": "state-independent"}, s, quick)
+            for (shape, form) in PAPER_SYM for s in range(seeds)]
+
+
+def _sym_report(results, out: Path, command: str) -> str:
+    rows = []
+    for (shape, form), (rate, spread) in PAPER_SYM.items():
+        rs = [r for r in results if r["variant"] == form and r["data"] == f"lasa:{shape}"]
+        rows.append([f"{shape} ({form})", _ms(r["designed_rate_max"] for r in rs), rate,
+                     _ms(r["designed_spread_max"] for r in rs), spread, _ms(np.mean(r["time_inside"]) for r in rs),
+                     _ms(r["paper_dtwd"] for r in rs), _ms(r["realized_violation_fraction"] for r in rs)])
+    return _table(["shape (Jacobian)", "rate (Ĵ sym, max)", "paper", "spread (Ĵ sym, max)", "paper",
+                   "time inside (mean)", "paper 'DTWD' [mm]", "realized violating fraction"], rows)
+
+
+# accuracy: paper Table comparison_results ("DTWD", rollouts from the demo starts).
+PAPER_ACC = {"Euclideanizing flow": (0.72, 3.23, 10.22), "Imitation flow": (0.80, 0.79, 4.69),
+             "SEDS": (1.60, 3.08, 4.85), "NCDS (paper)": (1.37, 0.98, 2.28)}
+ACC_DATA = {"LASA-2D": [f"lasa:{s}" for s in FIVE], "LASA-4D": ["lasa:Angle,Sine", "lasa:Line,Sharpc"],
+            "LASA-8D": ["lasa:Angle,Sine,Line,Sharpc"]}
+ACC_MODELS = {"NCDS (state-independent)": {"regulariser": "state-independent"},
+              "unconstrained Jacobian": {"jacobian": "unconstrained"},
+              "MLP": {"model": "mlp"}, "Neural ODE": {"model": "node"}}
+
+
+def _acc_tasks(seeds, quick):
+    return [Task(data, label, model, s, quick) for label, model in ACC_MODELS.items()
+            for sets in ACC_DATA.values() for data in sets for s in range(seeds)]
+
+
+def _acc_report(results, out: Path, command: str) -> str:
+    rows = []
+    for label in ACC_MODELS:
+        cells = [_ms(r["paper_dtwd"] for r in results if r["variant"] == label and r["data"] in sets)
+                 for sets in ACC_DATA.values()]
+        viol = _ms(r["realized_violation_fraction"] for r in results if r["variant"] == label)
+        rows.append([label, *cells, viol])
+    rows += [[f"{name} (paper's figure)", *[f"{v:.2f}" for v in values], ""] for name, values in PAPER_ACC.items()]
+    return (_table(["model", *ACC_DATA, "realized violating fraction"], rows)
+            + "\n\nPaper 'DTWD' in LASA mm (a Chamfer distance; see README), rollouts from each demonstration's "
+              "start for its duration. LASA-4D: Angle+Sine and Line+Sharpc; LASA-8D: Angle+Sine+Line+Sharpc. "
+              "The paper does not say which shapes it stacked.")
+
+
+# ablations: ε values, activations, and the unconstrained / MLP / Neural ODE fields on Angle.
+ABLATIONS = {**{f"ε={e:g}": {"epsilon": e} for e in (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)},
+             **{a: {"activation": a} for a in ("tanh", "softplus", "sigmoid")},
+             "unconstrained": {"jacobian": "unconstrained"}, "MLP": {"model": "mlp"}, "Neural ODE": {"model": "node"}}
+
+
+def _abl_tasks(seeds, quick):
+    return [Task("lasa:Angle", label, model, s, quick) for label, model in ABLATIONS.items() for s in range(seeds)]
+
+
+def _abl_report(results, out: Path, command: str) -> str:
+    from ncds_drake.experiments.task import skill_path
+    from ncds_drake.plots import plot_fields
+    from ncds_drake.skill import Skill
+
+    rows = [[label, _ms(r["paper_dtwd"] for r in results if r["variant"] == label),
+             _ms(np.mean(r["time_inside"]) for r in results if r["variant"] == label),
+             _ms(r["realized_violation_fraction"] for r in results if r["variant"] == label)]
+            for label in ABLATIONS]
+    seed0 = {r["variant"]: r for r in results if r["seed"] == 0}
+    skills = [Skill.load(skill_path(Task(**{k: seed0[label][k] for k in Task.__dataclass_fields__})))
+              for label in ABLATIONS]
+    plot_fields(skills, list(ABLATIONS), out / "integral_curves.png", caption=command)
+    return (_table(["variant (Angle)", "paper 'DTWD' [mm]", "time inside (mean of 1000)", "realized violating fraction"],
+                   rows) + "\n\nFigure: integral_curves.png (the paper's ablation figures: ε values, activations, "
+                           "unconstrained / MLP / Neural ODE).")
+
+
+EXPERIMENTS = {
+    "regularisation": Experiment("Regularisers of ε on LASA Angle", _reg_tasks, _reg_report),
+    "lasa-contraction": Experiment("Time outside the data region: constant vs state-independent ε",
+                                   _lc_tasks, _lc_report),
+    "symmetry": Experiment("Symmetric vs asymmetric Jacobian", _sym_tasks, _sym_report),
+    "accuracy": Experiment("Accuracy on LASA-2D/4D/8D: NCDS and the ablation models", _acc_tasks, _acc_report),
+    "ablations": Experiment("Ablations on LASA Angle: ε, activation, model", _abl_tasks, _abl_report),
+}
+
+
+def run_experiment(name: str, out, seeds: int = 1, backend: str = "local", workers: int = 1,
+                   quick: bool = False, address: str | None = None, command: str = "") -> Path:
+    """Run an experiment's sweep and write results.json, README.md (the table) and figures to ``out``."""
+    if name not in EXPERIMENTS:
+        raise NCDSError(f"unknown experiment {name!r}; expected one of {sorted(EXPERIMENTS)}")
+    if seeds < 1:
+        raise NCDSError(f"seeds must be >= 1, got {seeds}")
+    exp = EXPERIMENTS[name]
+    out = Path(out)
+    tasks = exp.tasks(seeds, quick)
+    for t in tasks:
+        t.save_to = str(out / "skills") if name == "ablations" else ""
+    results = run_tasks(run_task, tasks, backend, workers, address)
+    command = command or f"ncds-drake experiment {name}"
+    table = exp.report(results, out, command)
+    atomic_write(out / "results.json", lambda f: json.dump(results, f, indent=2))
+    text = (f"# {exp.title}\n\nMade by `{command}`{' (quick smoke run: tiny networks, few epochs)' if quick else ''}; "
+            f"{seeds} seed(s) per cell, mean ± std.\n\n{table}\n")
+    atomic_write(out / "README.md", lambda f: f.write(text))
+    return out / "README.md"

@@ -1,0 +1,39 @@
+"""Experiments: every quick run completes and writes its table; backends; bad input."""
+
+import importlib.util
+import json
+
+import pytest
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.experiments import EXPERIMENTS, run_experiment
+from ncds_drake.experiments.backend import run_tasks
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_quick_run_writes_its_report(name, tmp_path):
+    path = run_experiment(name, tmp_path / name, quick=True)
+    text = path.read_text()
+    assert text.startswith("# ") and "| " in text and "paper" in text
+    results = json.loads((tmp_path / name / "results.json").read_text())
+    assert results and all(r["quick"] for r in results)
+    assert all(0.0 <= r["realized_violation_fraction"] <= 1.0 for r in results)
+
+
+def test_local_pool_runs_tasks_in_processes():
+    assert run_tasks(abs, [-1, -2, 3], backend="local", workers=2, progress=False) == [1, 2, 3]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install ray)")
+def test_ray_backend_runs_a_two_task_sweep():
+    assert run_tasks(abs, [-1, 2], backend="ray", progress=False) == [1, 2]
+
+
+def test_bad_input(tmp_path):
+    with pytest.raises(NCDSError, match="unknown experiment 'accurcy'.*regularisation"):
+        run_experiment("accurcy", tmp_path)
+    with pytest.raises(NCDSError, match="unknown backend"):
+        run_tasks(abs, [1], backend="slurm")
+    if importlib.util.find_spec("ray") is None:
+        with pytest.raises(NCDSError, match="pip install"):
+            run_tasks(abs, [1], backend="ray")
