@@ -17,7 +17,8 @@ import torch
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.metrics import enlarge
-from ncds_drake.skill import Skill, jacobian_of
+from ncds_drake.jacobian import jacobian_of
+from ncds_drake.skill import Skill
 
 
 @dataclass

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from ncds_drake.contraction import mlp
+from ncds_drake.jacobian import jacobian_of
 from ncds_drake.ncds import NCDS, NCDSConfig
 
 
@@ -28,7 +29,6 @@ class MLPField(nn.Module):
 
     def jacobian_hat(self, x: torch.Tensor) -> torch.Tensor:
         """No designed Jacobian: the network's own ∂g/∂x (autograd)."""
-        from ncds_drake.skill import jacobian_of
         return jacobian_of(self.net, x)
 
     def epsilon(self, x: torch.Tensor) -> torch.Tensor:

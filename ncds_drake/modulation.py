@@ -93,38 +93,31 @@ class Obstacle:
     def dim(self) -> int:
         return int(self.center.shape[0])
 
-    def _states(self, x, name="x"):
-        return as_states(x, self.dim, name)
+    def _per_state(self, fn, x) -> np.ndarray:
+        """Apply a batched ``fn`` to one state (D,) or a batch (B, D), keeping the shape."""
+        arr, single = as_states(x, self.dim, "x")
+        out = fn(arr)
+        return out[0] if single else out
 
     def gamma(self, x) -> np.ndarray:
         """Γ(x): 1 on the (inflated) boundary, > 1 outside, < 1 inside."""
-        arr, single = self._states(x)
-        g = self._gamma(arr)
-        return g[0] if single else g
+        return self._per_state(self._gamma, x)
 
     def normal(self, x) -> np.ndarray:
         """n(x) = ∇Γ/‖∇Γ‖, the outward unit normal of the level set of Γ through x."""
-        arr, single = self._states(x)
-        n = self._normal(arr)
-        return n[0] if single else n
+        return self._per_state(self._normal, x)
 
     def reference_point(self, x) -> np.ndarray:
         """x_r, the point inside the obstacle that r(x) points away from."""
-        arr, single = self._states(x)
-        p = self._reference_point(arr)
-        return p[0] if single else p
+        return self._per_state(self._reference_point, x)
 
     def reference_direction(self, x) -> np.ndarray:
         """r(x) = (x − x_r)/‖x − x_r‖."""
-        arr, single = self._states(x)
-        r = _unit(arr - self._reference_point(arr))
-        return r[0] if single else r
+        return self._per_state(lambda a: _unit(a - self._reference_point(a)), x)
 
     def signed_distance(self, x) -> np.ndarray:
         """Euclidean distance to the (inflated) surface: positive outside, negative inside."""
-        arr, single = self._states(x)
-        d = self._signed_distance(arr)
-        return d[0] if single else d
+        return self._per_state(self._signed_distance, x)
 
     def _reference_point(self, x):
         return np.broadcast_to(self.center, x.shape)
@@ -382,7 +375,7 @@ def modulation_basis(obstacle: Obstacle, x) -> np.ndarray:
     The e_i are the last D − 1 columns of the Householder reflection that maps the first
     unit vector to ±n, an orthonormal basis of n⊥.
     """
-    arr, single = obstacle._states(x)
+    arr, single = as_states(x, obstacle.dim, "x")
     n = obstacle._normal(arr)
     r = _unit(arr - obstacle._reference_point(arr))
     sign = np.where(n[:, 0] >= 0, 1.0, -1.0)

@@ -18,6 +18,7 @@ from ncds_drake.errors import NCDSError, SkillFileError
 from ncds_drake.fields import build_field
 from ncds_drake.files import atomic_write
 from ncds_drake.integrate import FIXED_STEP, rollout
+from ncds_drake.jacobian import jacobian_of
 from ncds_drake.ncds import NCDSConfig
 from ncds_drake.validate import as_states, positive, positive_int
 
@@ -157,12 +158,3 @@ class Skill:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise SkillFileError(path, f"skill file is incomplete or inconsistent: {exc}") from None
 
-
-def jacobian_of(field, x: torch.Tensor) -> torch.Tensor:
-    """Row-by-row autograd Jacobian (B, D, D) of a batched field whose rows are independent."""
-    x = x.detach().requires_grad_(True)
-    with torch.enable_grad():
-        y = field(x)
-        rows = [torch.autograd.grad(y[:, i].sum(), x, retain_graph=i < y.shape[1] - 1)[0]
-                for i in range(y.shape[1])]
-    return torch.stack(rows, dim=1)

@@ -5,7 +5,7 @@ import torch
 
 from ncds_drake.audit import AuditConfig, audit_field, audit_skill
 from ncds_drake.ncds import NCDS, NCDSConfig
-from ncds_drake.skill import jacobian_of
+from ncds_drake.jacobian import jacobian_of
 
 FAST = AuditConfig(grid=21, samples=300)
 

@@ -6,7 +6,7 @@ import torch
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.ncds import NCDS, NCDSConfig
-from ncds_drake.skill import jacobian_of
+from ncds_drake.jacobian import jacobian_of
 
 
 def _model(dim, anchor, seed=0, **kw):
