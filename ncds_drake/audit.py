@@ -7,6 +7,10 @@ controlled: in D ≥ 2 it can make the field expand. This audit samples a region
 and random points), computes ∂f/∂x by autograd in float64, and reports the largest
 eigenvalue of its symmetric part. A clean report is evidence at the sampled points, not a
 proof.
+
+Models that contract in a learned metric (``metric``: a chart y = ψ(x) with Θ = J_ψ) are
+audited in that metric: the generalized Jacobian F = ∂(Θ f)/∂x · Θ⁻¹ (the Jacobian of the
+realized field pushed into the chart, ∂ẏ/∂y) must have sym(F) negative definite.
 """
 
 from dataclasses import asdict, dataclass
@@ -52,27 +56,39 @@ def audit_points(lo: np.ndarray, hi: np.ndarray, cfg: AuditConfig) -> tuple[np.n
     return np.concatenate(parts), n_grid
 
 
+def metric_jacobians(model) -> Callable[[torch.Tensor], torch.Tensor]:
+    """x ↦ F(x) = ∂(Θ f)/∂x · Θ⁻¹ for a model with a ``chart`` (ψ(x), Θ = J_ψ(x))."""
+    def chart_velocity(x):
+        return torch.bmm(model.chart(x)[1], model(x).unsqueeze(-1)).squeeze(-1)
+
+    def jacobians(x):
+        G = jacobian_of(chart_velocity, x)
+        return torch.linalg.solve(model.chart(x)[1], G, left=False)
+    return jacobians
+
+
 def max_sym_eigenvalues(field: Callable[[torch.Tensor], torch.Tensor], points: np.ndarray,
-                        batch: int = 4096) -> np.ndarray:
-    """λmax(sym ∂f/∂x) at each point, Jacobians by autograd in float64."""
+                        batch: int = 4096, jacobians: Callable | None = None) -> np.ndarray:
+    """λmax(sym ∂f/∂x) at each point, Jacobians by autograd in float64 (or ``jacobians(x)``)."""
+    jacobians = jacobians or (lambda x: jacobian_of(field, x))
     out = []
     for chunk in np.array_split(points, max(1, int(np.ceil(len(points) / batch)))):
-        J = jacobian_of(field, torch.as_tensor(chunk, dtype=torch.float64))
+        J = jacobians(torch.as_tensor(chunk, dtype=torch.float64)).detach()
         out.append(torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2)))[:, -1].numpy())
     return np.concatenate(out)
 
 
 def audit_field(field: Callable[[torch.Tensor], torch.Tensor], lo, hi, cfg: AuditConfig | None = None,
-                inner: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+                inner: tuple[np.ndarray, np.ndarray] | None = None, jacobians: Callable | None = None) -> dict:
     """Audit any float64 batched field on the box [lo, hi].
 
     ``inner`` (a smaller box, e.g. the demos' bounding box) splits the report into
-    "demo region" and "beyond".
+    "demo region" and "beyond"; ``jacobians`` replaces ∂f/∂x (e.g. by ``metric_jacobians``).
     """
     cfg = cfg or AuditConfig()
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     points, n_grid = audit_points(lo, hi, cfg)
-    lam = max_sym_eigenvalues(field, points, cfg.batch)
+    lam = max_sym_eigenvalues(field, points, cfg.batch, jacobians)
     if not np.all(np.isfinite(lam)):
         raise NCDSError("the field's Jacobian is not finite at some audit points")
     violating = lam >= 0
@@ -120,12 +136,24 @@ def audit_skill(skill: Skill, cfg: AuditConfig | None = None) -> dict:
     box = skill.dataset.bounds()
     lo, hi = enlarge(*box, cfg.enlarge)
     s64 = skill.to(torch.float64)
-    report = audit_field(s64.field, lo, hi, cfg, inner=box)
-    points, _ = audit_points(lo, hi, AuditConfig(grid=2, samples=500, seed=cfg.seed + 1))
-    report["quadrature"] = quadrature_error(skill, points)
-    report["skill"] = {"dataset": skill.metadata.get("dataset"), "dim": skill.dim,
+    jacobians, metric = None, "identity"
+    if hasattr(s64.model, "chart"):  # the generalized Jacobian is the same in model and dataset units
+        center, scale = (torch.as_tensor(v, dtype=torch.float64) for v in (s64.scaling.center, s64.scaling.scale))
+        in_chart = metric_jacobians(s64.model)
+        jacobians, metric = (lambda x: in_chart((x - center) / scale)), "J_ψᵀJ_ψ (learned flow ψ)"
+    report = audit_field(s64.field, lo, hi, cfg, inner=box, jacobians=jacobians)
+    report["metric"] = metric
+    if skill.config.model == "ncds":  # the others have no line integral
+        points, _ = audit_points(lo, hi, AuditConfig(grid=2, samples=500, seed=cfg.seed + 1))
+        report["quadrature"] = quadrature_error(skill, points)
+    certified = getattr(skill.model, "certified_bound", None)
+    report["skill"] = {"dataset": skill.metadata.get("dataset"), "dim": skill.dim, "model": skill.config.model,
                        "anchor": skill.config.anchor, "regulariser": skill.config.regulariser,
                        "jacobian": skill.config.jacobian,
-                       "designed_bound": "sym(Ĵ) = −(JᵀJ + diag ε) with ε > 0 "
-                                         f"({skill.config.regulariser}) is negative definite by construction"}
+                       "designed_bound": certified or ("sym(Ĵ) = −(JᵀJ + diag ε) with ε > 0 "
+                                                       f"({skill.config.regulariser}) is negative definite by "
+                                                       "construction; the realized field is not covered"),
+                       "certified": certified is not None}
+    if certified:
+        report["verdict"] += f"; by construction: {certified}"
     return report

@@ -45,7 +45,8 @@ def cmd_train(a) -> int:
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
     mcfg = NCDSConfig(dim=dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
-                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap, jacobian=a.jacobian, model=a.model,
+                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
+                      epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
     tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
@@ -96,9 +97,14 @@ def cmd_certify(a) -> int:
                   f"violating {r['violation_fraction']:.1%}")
     for w in report["worst"][:3]:
         print(f"  worst at x = {[round(v, 3) for v in w['x']]}: {w['eigenvalue']:+.3g}")
-    q = report["quadrature"]
-    print(f"  quadrature K={q['nodes']} vs 2K: max |Δf| = {q['max_abs_error']:.2e} ({q['max_relative_error']:.1e} relative)")
-    print(f"  by construction: {report['skill']['designed_bound']} (the designed Jacobian, not ∂f/∂x)")
+    q = report.get("quadrature")
+    if q:
+        print(f"  quadrature K={q['nodes']} vs 2K: max |Δf| = {q['max_abs_error']:.2e} "
+              f"({q['max_relative_error']:.1e} relative)")
+    if report["skill"]["certified"]:
+        print(f"  certified in the metric {report['metric']}: {report['skill']['designed_bound']}")
+    else:
+        print(f"  by construction: {report['skill']['designed_bound']}")
     if a.json:
         write_json(report, a.json)
     return 3 if (a.strict and report["violations"]) else 0
@@ -176,14 +182,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hidden layer widths, comma-separated (default %(default)s)")
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
     t.add_argument("--epsilon", type=float, default=_default(N, "epsilon"),
-                   help="constant ε in Ĵ = −(JᵀJ + εI) (default %(default)s)")
+                   help="constant ε in Ĵ = −(JᵀJ + εI); for potential/metric the certified rate μ "
+                        "(default %(default)s)")
     t.add_argument("--model", default=_default(N, "model"), choices=MODELS,
-                   help="ncds (default), or the ablation baselines mlp / node (Neural ODE)")
+                   help="ncds (default); the certified potential / metric; or the ablation baselines "
+                        "mlp / node (Neural ODE)")
     t.add_argument("--reg", default=_default(N, "regulariser"), choices=REGULARISERS,
                    help="regularisation of ε (default %(default)s)")
     t.add_argument("--beta", type=float, default=_default(N, "beta"), help="weight β of the spread loss")
     t.add_argument("--spread-cap", type=float, default=_default(N, "spread_cap"),
                    help="cap of each spread-loss term (keeps the loss bounded below)")
+    t.add_argument("--epsilon-floor", type=float, default=_default(N, "epsilon_floor"),
+                   help="lower bound of a learned ε (default %(default)g, the paper's)")
     t.add_argument("--jacobian", default=_default(N, "jacobian"), choices=JACOBIANS,
                    help="symmetric (default), asymmetric (+ skew part) or unconstrained (ablation)")
     t.add_argument("--anchor", default=_default(N, "anchor"), choices=ANCHORS,
@@ -239,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     x = sub.add_parser("experiment", help="run one of the paper's experiments (a sweep) and write its report")
-    x.add_argument("name", help="regularisation, lasa-contraction or symmetry")
+    x.add_argument("name", help="regularisation, lasa-contraction, symmetry, accuracy, ablations or certified")
     x.add_argument("--seeds", type=int, default=1)
     x.add_argument("--backend", default="local", choices=["local", "ray"])
     x.add_argument("--workers", type=int, default=1, help="local processes (default 1: torch uses all cores)")

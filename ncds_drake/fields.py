@@ -5,6 +5,8 @@
 - ``mlp``: a plain MLP ẋ = g(x), trained on velocities;
 - ``node``: the same MLP trained as a Neural ODE: short demonstration segments are
   integrated with RK4 and their positions matched.
+- ``potential`` and ``metric``: the certified variants of ``potential.py`` and ``metric.py``,
+  whose contraction holds by construction (in the identity and a learned metric).
 The baselines have no equilibrium by construction.
 """
 
@@ -13,7 +15,9 @@ from torch import nn
 
 from ncds_drake.contraction import mlp
 from ncds_drake.jacobian import jacobian_of
+from ncds_drake.metric import MetricField
 from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.potential import PotentialField
 
 
 class MLPField(nn.Module):
@@ -40,4 +44,10 @@ class MLPField(nn.Module):
 
 def build_field(config: NCDSConfig, target: torch.Tensor | None = None) -> nn.Module:
     """The model a config names (``config.model``)."""
-    return MLPField(config, target) if config.model in ("mlp", "node") else NCDS(config, target)
+    if config.model in ("mlp", "node"):
+        return MLPField(config, target)
+    if config.model == "potential":
+        return PotentialField(config, target)
+    if config.model == "metric":
+        return MetricField(config, target)
+    return NCDS(config, target)

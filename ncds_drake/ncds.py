@@ -26,7 +26,7 @@ from ncds_drake.regularisation import REGULARISERS, make_regulariser
 
 ANCHORS = ("target", "learned", "pinned")
 JACOBIANS = ("symmetric", "asymmetric", "unconstrained")
-MODELS = ("ncds", "mlp", "node")
+MODELS = ("ncds", "mlp", "node", "potential", "metric")
 
 
 @dataclass
@@ -38,10 +38,11 @@ class NCDSConfig:
     activation: str = "tanh"
     epsilon: float = 1e-2           # ε of eq. Jacobian_simple (the start value when learned)
     regulariser: str = "constant"   # see regularisation.py
-    beta: float = 1e-2              # weight β of the spread loss
+    beta: float = 0.1               # weight β of the spread loss
     spread_cap: float = 2.0         # cap c of the spread loss (model units, 1/s)
+    epsilon_floor: float = 1e-10    # lower bound of a learned ε (paper: 1e-10)
     jacobian: str = "symmetric"     # "symmetric", "asymmetric" (plus a skew part) or "unconstrained"
-    model: str = "ncds"             # "ncds", or the baselines "mlp" / "node" (fields.py)
+    model: str = "ncds"             # "ncds", the certified "potential" / "metric", or the baselines "mlp" / "node"
     anchor: str = "target"          # "target", "learned" or "pinned"
     integrator: str = "quadrature"  # "quadrature" or a torchdiffeq method ("dopri5", "rk4", …)
     nodes: int = 16                 # Gauss–Legendre nodes K (or fixed steps for rk4/euler)
@@ -66,6 +67,8 @@ class NCDSConfig:
             raise NCDSError(f"unknown model {self.model!r}; expected one of {MODELS}")
         if self.jacobian == "asymmetric" and self.dim < 2:
             raise NCDSError("an asymmetric Jacobian needs D >= 2 (there is no skew-symmetric part in 1-D)")
+        if not 0 < self.epsilon_floor <= self.epsilon:
+            raise NCDSError(f"epsilon_floor must be in (0, epsilon={self.epsilon}], got {self.epsilon_floor}")
         if not (self.beta >= 0 and self.spread_cap > 0):
             raise NCDSError(f"beta must be >= 0 and spread_cap > 0, got {self.beta} and {self.spread_cap}")
         if self.anchor not in ANCHORS:
@@ -104,7 +107,7 @@ class NCDS(nn.Module):
         else:
             self.register_buffer("xdot0", torch.zeros(D))
         self.regulariser = make_regulariser(config.regulariser, D, config.epsilon, config.beta,
-                                            config.spread_cap, config.activation)
+                                            config.spread_cap, config.activation, config.epsilon_floor)
         self.skew_net = (SkewNetwork(D, config.hidden, config.activation)
                          if config.jacobian == "asymmetric" else None)
 

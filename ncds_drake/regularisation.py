@@ -1,7 +1,7 @@
 """Regularisation of ε in Ĵ = −(J_θᵀJ_θ + diag ε) (paper Sec. Regularization).
 
 - ``constant``: ε fixed (vanilla NCDS, eq. Jacobian_simple);
-- ``state-independent``: a learned vector, εᵢ = ε̂ᵢ² + 1e-10, with the spread loss
+- ``state-independent``: a learned vector, εᵢ = ε̂ᵢ² + floor (paper: floor 1e-10), with the spread loss
   L_ε = −β Σₙ |ε₁ − εₙ|² (eq. Jacobian_epsilon_vector, eq. loss_function);
 - ``state-dependent``: ε = g_δ(x)² + 1e-10 from a network, same loss averaged over the batch;
 - ``eigenvalue``: ε fixed, and the spread loss on the eigenvalues of Ĵ at the batch points,
@@ -11,6 +11,12 @@
 On its own the spread loss is unbounded below (ε can grow without end). We cap it: each
 pair term is min(|·|², c²) with c = ``spread_cap``, so L_ε ≥ −β (D−1) c² and a spread
 beyond c earns nothing more.
+
+Two details decide whether the loss does anything. Its gradient vanishes where all εᵢ are
+equal, so a learned ε started at the constant value never spreads (we measured: it sinks to
+the floor in every direction): we start it spread, ε₁ = ε up to ε_D = ε + c/2. And the pair terms push ε₁ *down* as the others go
+up, until it sits on the floor and the designed rate −min ε is about zero; ``epsilon_floor``
+(default: the paper's 1e-10) bounds it below, e.g. at the constant ε.
 """
 
 import torch
@@ -19,7 +25,13 @@ from torch import nn
 from ncds_drake.contraction import mlp
 
 REGULARISERS = ("constant", "state-independent", "state-dependent", "eigenvalue")
-FLOOR = 1e-10
+PAPER_FLOOR = 1e-10
+
+
+def spread_start(dim: int, epsilon: float, cap: float) -> torch.Tensor:
+    """Start values εᵢ = ε + (c/2)·i/(D−1): ε₁ = ε and the rest spread up to half the cap c,
+    so the spread loss has a gradient that the velocity loss does not immediately undo."""
+    return epsilon + 0.5 * cap * torch.linspace(0, 1, dim) if dim > 1 else torch.full((1,), float(epsilon))
 
 
 def capped_spread_loss(values: torch.Tensor, beta: float, cap: float) -> torch.Tensor:
@@ -56,43 +68,45 @@ class EigenvalueSpread(ConstantEpsilon):
 
 
 class StateIndependentEpsilon(nn.Module):
-    """A learned vector εᵢ = ε̂ᵢ² + 1e-10, started at the constant ε."""
+    """A learned vector εᵢ = ε̂ᵢ² + floor, started spread (see ``spread_start``)."""
 
-    def __init__(self, dim: int, epsilon: float, beta: float, cap: float):
+    def __init__(self, dim: int, epsilon: float, beta: float, cap: float, floor: float = PAPER_FLOOR):
         super().__init__()
-        self.eps_hat = nn.Parameter(torch.full((dim,), float(epsilon) ** 0.5))
-        self.beta, self.cap = beta, cap
+        self.eps_hat = nn.Parameter((spread_start(dim, epsilon, cap) - floor).clamp(min=0).sqrt())
+        self.beta, self.cap, self.floor = beta, cap, floor
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.eps_hat.pow(2) + FLOOR
+        return self.eps_hat.pow(2) + self.floor
 
     def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
         return capped_spread_loss(self(x), self.beta, self.cap)
 
 
 class StateDependentEpsilon(nn.Module):
-    """ε(x) = g_δ(x)² + 1e-10 from a small network, started near the constant ε."""
+    """ε(x) = g_δ(x)² + floor from a small network, started near ``spread_start``."""
 
-    def __init__(self, dim: int, epsilon: float, beta: float, cap: float, hidden=(32, 32), activation="tanh"):
+    def __init__(self, dim: int, epsilon: float, beta: float, cap: float, floor: float = PAPER_FLOOR,
+                 hidden=(32, 32), activation="tanh"):
         super().__init__()
         self.net = mlp(dim, tuple(hidden), dim, activation)
         with torch.no_grad():
             self.net[-1].weight.mul_(0.01)
-            self.net[-1].bias.fill_(float(epsilon) ** 0.5)
-        self.beta, self.cap = beta, cap
+            self.net[-1].bias.copy_((spread_start(dim, epsilon, cap) - floor).clamp(min=0).sqrt())
+        self.beta, self.cap, self.floor = beta, cap, floor
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).pow(2) + FLOOR
+        return self.net(x).pow(2) + self.floor
 
     def loss(self, x: torch.Tensor, jacobian_hat) -> torch.Tensor:
         return capped_spread_loss(self(x), self.beta, self.cap)
 
 
-def make_regulariser(name: str, dim: int, epsilon: float, beta: float, cap: float, activation: str) -> nn.Module:
+def make_regulariser(name: str, dim: int, epsilon: float, beta: float, cap: float, activation: str,
+                     floor: float = PAPER_FLOOR) -> nn.Module:
     if name == "constant":
         return ConstantEpsilon(dim, epsilon)
     if name == "eigenvalue":
         return EigenvalueSpread(dim, epsilon, beta, cap)
     if name == "state-independent":
-        return StateIndependentEpsilon(dim, epsilon, beta, cap)
-    return StateDependentEpsilon(dim, epsilon, beta, cap, activation=activation)
+        return StateIndependentEpsilon(dim, epsilon, beta, cap, floor)
+    return StateDependentEpsilon(dim, epsilon, beta, cap, floor, activation=activation)

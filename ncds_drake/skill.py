@@ -86,7 +86,7 @@ class Skill:
     def velocity(self, x) -> np.ndarray:
         """ẋ = f(x) for one state (D,) or a batch (B, D); returns the same leading shape."""
         xt, single = self._batch(x)
-        with torch.inference_mode():
+        with torch.no_grad():
             v = self.field(xt).numpy().astype(np.float64)
         return v[0] if single else v
 
@@ -115,7 +115,7 @@ class Skill:
                 raise NCDSError(f"dt must be a positive number or, for {FIXED_STEP}, a positive "
                                 f"array of shape ({len(xt)},); got shape {dt.shape} with method {method!r}")
             dt = torch.from_numpy(dt).to(self.dtype).unsqueeze(-1)
-        with torch.inference_mode():
+        with torch.no_grad():
             path = rollout(self.field, xt, steps, dt, method).numpy().astype(np.float64)
         if not np.all(np.isfinite(path)):
             raise NCDSError(f"the rollout left the finite range (dt={dt} may be too large for {method})")

@@ -34,8 +34,19 @@ def test_state_independent_epsilon_spreads_under_its_loss(line_data):
     cfg = NCDSConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, **SMALL_MODEL)
     skill = train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 15}))
     eps = skill.model.epsilon(torch.zeros(1, 2)).detach()
-    assert abs(eps[0] - eps[1]) > 0.05        # started equal at 0.01, pushed apart
-    assert abs(eps[0] - eps[1]) < 0.5 + 0.2   # and not far beyond the cap: the loss is bounded
+    start = skill.model.regulariser.__class__(2, 0.01, 1.0, 0.5).forward(None).detach()
+    assert abs(start[1] - start[0] - 0.25) < 1e-6  # started at half the cap
+    assert abs(eps[0] - eps[1]) > 0.3             # pushed further apart by the loss
+    assert abs(eps[0] - eps[1]) < 0.5 + 0.2       # and not far beyond the cap: the loss is bounded
+
+
+def test_epsilon_floor_bounds_the_learned_epsilon(line_data):
+    cfg = NCDSConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, epsilon_floor=0.01,
+                     **SMALL_MODEL)
+    skill = train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 15}))
+    assert torch.all(skill.model.epsilon(torch.zeros(1, 2)) >= 0.01)
+    with pytest.raises(NCDSError, match="epsilon_floor"):
+        NCDSConfig(dim=2, epsilon_floor=0.5)
 
 
 def test_capped_spread_loss_is_bounded_below():

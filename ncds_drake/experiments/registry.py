@@ -193,6 +193,43 @@ def _abl_report(results, out: Path, command: str) -> str:
                            "unconstrained / MLP / Neural ODE).")
 
 
+# certified: NCDS against the certified variants (potential, metric) on the five shapes.
+CERTIFIED = {"NCDS (constant)": {"regulariser": "constant"},
+             "NCDS (state-independent)": {"regulariser": "state-independent"},
+             "potential": {"model": "potential"}, "metric": {"model": "metric"}}
+
+
+def _cert_tasks(seeds, quick):
+    shapes = ["Angle", "Line"] if quick else FIVE  # the metric model's rollouts dominate a quick run
+    return [Task(f"lasa:{shape}", label, model, s, quick) for label, model in CERTIFIED.items()
+            for shape in shapes for s in range(seeds)]
+
+
+def _cert_report(results, out: Path, command: str) -> str:
+    def cells(key, label):
+        return [_ms(r[key] for r in results if r["variant"] == label and r["data"] == f"lasa:{s}") for s in FIVE]
+
+    sections = [("Paper 'DTWD' [mm] (lower is better)", "paper_dtwd"),
+                ("Average time steps outside the data region, of 1000 (lower is better)", "time_outside_mean"),
+                ("Audit: largest eigenvalue of sym(∂f/∂x) (in the model's metric), demo box grown by 50%",
+                 "audit_max_eigenvalue"),
+                ("Audit: fraction of violating points", "realized_violation_fraction"),
+                ("Neighbouring curve pairs whose Euclidean distance grows at some step", "pairs_that_separate"),
+                ("Training time [s]", "train_seconds")]
+    paper = {"paper_dtwd": ["paper's NCDS (one mean over its LASA-2D shapes)", "1.37", "", "", "", ""],
+             "time_outside_mean": ["paper's NCDS (state-independent)", *map(str, PAPER_OUTSIDE["state-independent"])]}
+    text = []
+    for title, key in sections:
+        rows = [[label, *cells(key, label)] for label in CERTIFIED]
+        if key in paper:
+            rows.append(paper[key])
+        text.append(f"### {title}\n\n" + _table(["model", *FIVE], rows))
+    return ("\n\n".join(text) + "\n\n`potential` contracts in the identity metric (∂f/∂x = −∇²φ ≼ −μI); `metric` "
+            "contracts in M(x) = J_ψᵀJ_ψ, so its audit row is the generalized Jacobian in that metric and its "
+            "Euclidean neighbour distances may grow for a while. Audit: 40×40 grid plus 1000 random points; "
+            "a clean row is no violation at those points, the certified rows also hold by construction.")
+
+
 EXPERIMENTS = {
     "regularisation": Experiment("Regularisers of ε on LASA Angle", _reg_tasks, _reg_report),
     "lasa-contraction": Experiment("Time outside the data region: constant vs state-independent ε",
@@ -200,6 +237,7 @@ EXPERIMENTS = {
     "symmetry": Experiment("Symmetric vs asymmetric Jacobian", _sym_tasks, _sym_report),
     "accuracy": Experiment("Accuracy on LASA-2D/4D/8D: NCDS and the ablation models", _acc_tasks, _acc_report),
     "ablations": Experiment("Ablations on LASA Angle: ε, activation, model", _abl_tasks, _abl_report),
+    "certified": Experiment("NCDS against the certified variants (potential, metric)", _cert_tasks, _cert_report),
 }
 
 

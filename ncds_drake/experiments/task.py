@@ -12,6 +12,11 @@ from ncds_drake.evaluation import EvalConfig, evaluate
 from ncds_drake.ncds import NCDSConfig
 from ncds_drake.train import TrainConfig, train_skill
 
+# Every experiment uses the paper's learned anchor (x0, ẋ0 trained) unless a variant says
+# otherwise, and bounds training at 150 s (only the slowest shapes, Sine and Multi_Models_1,
+# reach it) so that each experiment fits in 30 minutes on two cores.
+EXPERIMENT_MODEL = {"anchor": "learned"}
+EXPERIMENT_TRAIN = {"max_time": 150.0}
 QUICK_MODEL = {"hidden": (32, 32)}
 QUICK_TRAIN = {"epochs": 8, "subsample": 20}
 
@@ -37,8 +42,8 @@ def run_task(task: Task) -> dict:
     """Train and measure: accuracy, time inside the demo region, designed and realized contraction."""
     start = time.perf_counter()
     ds = load_dataset(task.data)
-    model = {**task.model, **(QUICK_MODEL if task.quick else {})}
-    train = {"seed": task.seed, "progress": False, **(QUICK_TRAIN if task.quick else {})}
+    model = {**EXPERIMENT_MODEL, **task.model, **(QUICK_MODEL if task.quick else {})}
+    train = {"seed": task.seed, "progress": False, **EXPERIMENT_TRAIN, **(QUICK_TRAIN if task.quick else {})}
     skill = train_skill(ds, NCDSConfig(dim=ds.dim, **model), TrainConfig(**train))
     ev = evaluate(skill, EvalConfig(curves=16 if task.quick else 100, steps=100 if task.quick else 1000,
                                     jacobian_grid=64 if task.quick else 400))
@@ -57,4 +62,6 @@ def run_task(task: Task) -> dict:
             "designed_rate_max": c["designed_rate_max"], "designed_spread_max": c["designed_spread_max"],
             "realized_rate_max": c["realized_rate_max"], "realized_spread_max": c["realized_spread_max"],
             "realized_violation_fraction": audit["violation_fraction"], "audit_points": audit["points"],
+            "audit_max_eigenvalue": audit["max_eigenvalue"], "audit_metric": audit["metric"],
+            "pairs_that_separate": ev["nearby"]["pairs_that_ever_separate"],
             "epsilon_at_target": eps, "seconds": time.perf_counter() - start}
