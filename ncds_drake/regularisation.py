@@ -1,9 +1,9 @@
 """Regularisation of ε in Ĵ = −(J_θᵀJ_θ + diag ε) (paper Sec. Regularization).
 
 - ``constant``: ε fixed (vanilla NCDS, eq. Jacobian_simple);
-- ``state-independent``: a learned vector, εᵢ = ε̂ᵢ² + floor (paper: floor 1e-10), with the spread loss
-  L_ε = −β Σₙ |ε₁ − εₙ|² (eq. Jacobian_epsilon_vector, eq. loss_function);
-- ``state-dependent``: ε = g_δ(x)² + 1e-10 from a network, same loss averaged over the batch;
+- ``state-independent``: a learned vector, εᵢ = ε̂ᵢ² + floor (paper: 1e-10), with the spread
+  loss L_ε = −β Σₙ |ε₁ − εₙ|² (eq. Jacobian_epsilon_vector, eq. loss_function);
+- ``state-dependent``: ε = g_δ(x)² + floor from a network, same loss averaged over the batch;
 - ``eigenvalue``: ε fixed, and the spread loss on the eigenvalues of Ĵ at the batch points,
   −β Σₙ |λ₁ − λₙ|² with λ₁ the largest (eq. loss_function_eigen_decomposition), through
   ``eigvalsh`` (about D³ work per point, back-propagated).
@@ -14,9 +14,10 @@ beyond c earns nothing more.
 
 Two details decide whether the loss does anything. Its gradient vanishes where all εᵢ are
 equal, so a learned ε started at the constant value never spreads (we measured: it sinks to
-the floor in every direction): we start it spread, ε₁ = ε up to ε_D = ε + c/2. And the pair terms push ε₁ *down* as the others go
-up, until it sits on the floor and the designed rate −min ε is about zero; ``epsilon_floor``
-(default: the paper's 1e-10) bounds it below, e.g. at the constant ε.
+the floor in every direction); we start it spread, ε₁ = ε up to ε_D = ε + c/2. And the pair
+terms push ε₁ *down* as the others go up, until it sits on the floor and the designed rate
+−min ε is about zero; ``epsilon_floor`` (default: the paper's 1e-10) bounds it below, e.g.
+at the constant ε.
 """
 
 import torch

@@ -16,6 +16,10 @@ def _init_worker(threads: int):
     torch.set_num_threads(threads)
 
 
+def _apply(fn: Callable, task):
+    return fn(task)
+
+
 def run_local(fn: Callable, tasks: list, workers: int, progress: bool = True) -> list:
     """``fn(task)`` for every task, ``workers`` processes sharing the cores."""
     if workers <= 1:
@@ -33,8 +37,8 @@ def run_ray(fn: Callable, tasks: list, address: str | None = None, progress: boo
         raise NCDSError("the Ray backend needs Ray: pip install 'ncds-drake[ray]' (or pip install ray)") from None
     if not ray.is_initialized():
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(fn)
-    refs = [remote.remote(t) for t in tasks]
+    remote = ray.remote(_apply)  # ray.remote needs a Python function; fn may be any callable
+    refs = [remote.remote(fn, t) for t in tasks]
     out = []
     for ref in tqdm(refs, desc="tasks", disable=not progress):
         out.append(ray.get(ref))
