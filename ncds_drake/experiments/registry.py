@@ -205,6 +205,34 @@ def _cert_tasks(seeds, quick):
             for shape in shapes for s in range(seeds)]
 
 
+def _cert_bars(results, out: Path, command: str) -> None:
+    """Grouped bars per shape: paper "DTWD" and the audit's largest eigenvalue, per model."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    panels = [("paper_dtwd", "paper 'DTWD' [mm] (log)"), ("audit_max_eigenvalue", "audit: max λ(sym ∂f/∂x) [1/s]")]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    width = 0.8 / len(CERTIFIED)
+    for ax, (key, label) in zip(axes, panels):
+        for j, model in enumerate(CERTIFIED):
+            means = [np.mean([r[key] for r in results if r["variant"] == model and r["data"] == f"lasa:{s}"] or [np.nan])
+                     for s in FIVE]
+            ax.bar(np.arange(len(FIVE)) + (j - (len(CERTIFIED) - 1) / 2) * width, means, width, label=model)
+        ax.set_xticks(range(len(FIVE)), FIVE, fontsize=8)
+        ax.set_ylabel(label)
+        if key == "paper_dtwd":
+            ax.set_yscale("log")
+        else:
+            ax.axhline(0, color="k", lw=0.8)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("NCDS vs the certified variants on five LASA shapes: accuracy and realized contraction", fontsize=10)
+    fig.text(0.01, 0.01, command, fontsize=6, color="grey")
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "accuracy_and_audit.png", dpi=110)
+    plt.close(fig)
+
+
 def _cert_report(results, out: Path, command: str) -> str:
     def cells(key, label):
         return [_ms(r[key] for r in results if r["variant"] == label and r["data"] == f"lasa:{s}") for s in FIVE]
@@ -224,7 +252,8 @@ def _cert_report(results, out: Path, command: str) -> str:
         if key in paper:
             rows.append(paper[key])
         text.append(f"### {title}\n\n" + _table(["model", *FIVE], rows))
-    return ("\n\n".join(text) + "\n\n`potential` contracts in the identity metric (∂f/∂x = −∇²φ ≼ −μI); `metric` "
+    _cert_bars(results, out, command)
+    return ("\n\n".join(text) + "\n\nFigure: accuracy_and_audit.png. `potential` contracts in the identity metric (∂f/∂x = −∇²φ ≼ −μI); `metric` "
             "contracts in M(x) = J_ψᵀJ_ψ, so its audit row is the generalized Jacobian in that metric and its "
             "Euclidean neighbour distances may grow for a while. Audit: 40×40 grid plus 1000 random points; "
             "a clean row is no violation at those points, the certified rows also hold by construction.")
