@@ -13,8 +13,8 @@ from ncds_drake.ncds import NCDSConfig
 from ncds_drake.train import TrainConfig, train_skill
 
 # Every experiment uses the paper's learned anchor (x0, ẋ0 trained) unless a variant says
-# otherwise, and bounds training at 150 s (only the slowest shapes, Sine and Multi_Models_1,
-# reach it) so that each experiment fits in 30 minutes on two cores.
+# otherwise, and bounds training at 150 s so that each experiment fits in 30 minutes on two
+# cores (no task of the full runs in docs/results reached it; the longest took 143 s).
 EXPERIMENT_MODEL = {"anchor": "learned"}
 EXPERIMENT_TRAIN = {"max_time": 150.0}
 QUICK_MODEL = {"hidden": (32, 32)}
