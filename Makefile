@@ -35,16 +35,25 @@ demo: $(STAMP)
 	done
 	$(VENV)/bin/ncds-drake simulate --skill models/skills/angle.skill --scenario draw_lasa \
 	  --html $(DEMO)/draw_lasa.html --json $(DEMO)/draw_lasa.json
-	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html in a browser for the replay)"
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/pose.skill --scenario full_pose \
+	  --html $(DEMO)/full_pose.html --json $(DEMO)/full_pose.json
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/panda_v.skill --scenario joint_space \
+	  --html $(DEMO)/joint_space.html --json $(DEMO)/joint_space.json
+	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html for the replays)"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_speed.py
 	$(PY) benchmarks/bench_accuracy.py
 	$(PY) benchmarks/bench_sim.py
+	$(PY) benchmarks/bench_latent.py
+	$(PY) benchmarks/bench_latent_sim.py
 
-# The bundled default skill that the Drake examples use (pinned anchor: exact target).
+# The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
+# and the latent pose (R³×SO(3)) and Panda V (joint space) skills, 2-D latent spaces.
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
+	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/pose.skill
+	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/panda_v.skill
 
 clean:
 	rm -rf $(VENV) $(DEMO) build *.egg-info

@@ -17,20 +17,14 @@ import torch
 from _common import table, write_report
 from ncds_drake.data import load_lasa
 from ncds_drake.evaluation import EvalConfig, grid_curves
+from ncds_drake.experiments.timing import per_call_ms
 from ncds_drake.ncds import NCDSConfig
 from ncds_drake.train import TrainConfig, train_skill
 
 
 def per_call(fn, repeats: int) -> float:
     """Median seconds per call over ``repeats`` calls (after a warm-up)."""
-    for _ in range(20):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
+    return per_call_ms(fn, repeats) / 1e3
 
 
 def main():

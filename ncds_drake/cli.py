@@ -44,27 +44,43 @@ def cmd_train(a) -> int:
     from ncds_drake.train import TrainConfig, train_skill
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
-    mcfg = NCDSConfig(dim=dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+    if a.latent_dim and not 1 <= a.latent_dim < dataset.dim:
+        raise NCDSError(f"--latent-dim must satisfy 1 <= d < D = {dataset.dim} for {a.data}, got {a.latent_dim}")
+    mcfg = NCDSConfig(dim=a.latent_dim or dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
                       regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
                       epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
     tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
                        progress=not a.quiet)
-    skill = train_skill(dataset, mcfg, tcfg)
+    if a.latent_dim:
+        from ncds_drake.train import train_latent_skill
+        vcfg = TrainConfig(epochs=a.vae_epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=200,
+                           max_time=a.max_time, device=a.device, subsample=2, progress=not a.quiet)
+        skill = train_latent_skill(dataset, a.latent_dim, mcfg, tcfg, vae_train=vcfg,
+                                   transition_rate=a.transition_rate)
+    else:
+        skill = train_skill(dataset, mcfg, tcfg)
     skill.metadata["drop_first"] = a.drop_first
     path = skill.save(a.out)
     m = skill.metadata
+    if a.latent_dim:
+        print(f"trained {m['dataset']} (D={skill.dim}) through a {a.latent_dim}-D latent space in "
+              f"{m['training_seconds']:.1f} s (VAE {m['vae_seconds']:.1f} s, {m['vae_epochs']} epochs; latent NCDS "
+              f"{m['latent_training_seconds']:.1f} s); manifold tolerance r0 = {skill.manifold_tolerance:.3g} -> {path}")
+        return 0
     print(f"trained {m['dataset']} (D={skill.dim}) in {m['training_seconds']:.1f} s, {m['epochs']} epochs, "
           f"final loss {m['final_loss']:.3e} -> {path}")
     return 0
 
 
 def cmd_evaluate(a) -> int:
-    from ncds_drake.evaluation import EvalConfig, evaluate
+    from ncds_drake.evaluation import EvalConfig, evaluate, evaluate_latent
     from ncds_drake.skill import Skill
 
     skill = Skill.load(a.skill)
+    if hasattr(skill, "latent"):
+        return _evaluate_latent(a, evaluate_latent(skill, EvalConfig(curves=a.curves, steps=a.steps)))
     result = evaluate(skill, EvalConfig(curves=a.curves, steps=a.steps))
     acc, c = result["accuracy"], result["contraction"]
     u = acc["units"]
@@ -83,11 +99,30 @@ def cmd_evaluate(a) -> int:
     return 0
 
 
+def _evaluate_latent(a, result: dict) -> int:
+    acc, m, c = result["accuracy"], result["manifold"], result["latent"]["contraction"]
+    u = acc["units"]
+    print(f"{a.skill}: {result['skill']} (D={result['dim']}, latent d={result['latent_dim']})")
+    print(f"  paper 'DTWD' (Chamfer): {acc['paper_dtwd_mean']:.3f} ± {acc['paper_dtwd_std']:.3f} {u}   "
+          f"DTW: {acc['dtw_mean']:.1f} {u}")
+    print(f"  decoder manifold: reconstruction of the demos {m['reconstruction_mean']:.3g} mean, "
+          f"{m['reconstruction_max']:.3g} max {u}; ‖z_e‖ up to {m['demo_distance_max']:.3g} (tolerance r0)")
+    print(f"  latent field: realized ∂f/∂z rate max {c['realized_rate_max']:+.3g}; designed Ĵ rate max "
+          f"{c['designed_rate_max']:+.3g}")
+    if a.json:
+        write_json(result, a.json)
+    return 0
+
+
 def cmd_certify(a) -> int:
     from ncds_drake.audit import AuditConfig, audit_skill
     from ncds_drake.skill import Skill
 
     skill = Skill.load(a.skill)
+    if hasattr(skill, "latent"):
+        print(f"{a.skill}: a latent skill; auditing its latent field ż = f(z) (d={skill.latent_dim}). "
+              "The decoded field contracts in the pullback of this metric by the chart Φ.")
+        skill = skill.latent
     report = audit_skill(skill, AuditConfig(enlarge=a.enlarge, grid=a.grid, samples=a.samples, seed=a.seed))
     print(f"{a.skill}: {report['verdict']}")
     for name in ("demo_region", "beyond"):
@@ -111,11 +146,17 @@ def cmd_certify(a) -> int:
 
 
 def cmd_plot(a) -> int:
-    from ncds_drake.plots import plot_contraction, plot_field, plot_loss
+    from ncds_drake.plots import plot_contraction, plot_field, plot_latent, plot_loss
     from ncds_drake.skill import Skill
 
     skill = Skill.load(a.skill)
     out = Path(a.out)
+    if hasattr(skill, "latent"):
+        print(plot_latent(skill, out / "latent.png"))
+        if skill.latent_dim != 2:
+            return 0
+        print(f"{a.skill}: a latent skill; the field and contraction plots show its latent field (d = 2)")
+        skill = skill.latent
     for p in (plot_field(skill, out / "field.png"), plot_contraction(skill, out / "contraction.png"),
               plot_loss(skill, out / "loss.png")):
         print(p)
@@ -131,9 +172,19 @@ def cmd_simulate(a) -> int:
         print(f"Meshcat: {result['meshcat_url']}")
     print(f"{result['scenario']}: {result['duration']:.1f} s simulated in {result['wall_seconds']:.1f} s "
           f"(real-time factor {result['real_time_factor']:.2f})")
-    print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
-          f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
-    if result["min_clearance_m"] is not None:
+    if "final_error_mm" in result:
+        print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
+              f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
+    if "final_orientation_error_deg" in result:
+        print(f"  final error {result['final_position_error_mm']:.2f} mm and {result['final_orientation_error_deg']:.2f}° "
+              f"from the target pose; TCP path vs demo (paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
+    if "final_joint_error_rad" in result:
+        print(f"  final error {result['final_joint_error_rad']:.4f} rad in joint space, {result['final_tcp_error_mm']:.2f} mm "
+              f"at the TCP; TCP path vs demo (paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
+    if "manifold_distance_max" in result:
+        print(f"  distance to the decoder's manifold ‖z_e‖: up to {result['manifold_distance_max']:.3g}, "
+              f"final {result['manifold_distance_final']:.3g} (flow units)")
+    if result.get("min_clearance_m") is not None:
         print(f"  minimum obstacle clearance {1e3 * result['min_clearance_m']:.1f} mm")
     if a.html:
         print(f"  replay: {result['html']}")
@@ -161,6 +212,12 @@ def cmd_datasets(_a) -> int:
     print("LASA-2D shapes (use --data lasa:NAME; stack 2 or 4 as lasa:A,B or lasa:A,B,C,D for LASA-4D/8D):")
     for name in lasa_names():
         print(f"  {name}")
+    print("Stacks and robot sets (for latent skills, --latent-dim d):")
+    print("  lasa4d, lasa8d    Angle+Sine, Angle+Sine+Line+Sharpc (or lasa4d:A,B / lasa8d:A,B,C,D)")
+    print("  lasa44            the first 22 shapes stacked, 44-D (stands in for the paper's human motion data)")
+    print("  pose[:P,O]        synthetic R³×SO(3): shape P for position (m), shape O on S³ for orientation;")
+    print("                    state [p; Log R] in R⁶ (m, rad); default pose:Angle,Sine")
+    print("  panda-v           Panda joint-space V drawings made with Drake's InverseKinematics (7-D, rad)")
     return 0
 
 
@@ -176,7 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     t = sub.add_parser("train", help="learn a skill from demonstrations")
-    t.add_argument("--data", required=True, help="dataset: lasa:NAME or lasa:NAME1,NAME2[,...] (stacked)")
+    t.add_argument("--data", required=True, help="dataset: lasa:NAME, lasa:A,B[,...] (stacked), lasa4d, lasa8d, "
+                                                  "lasa44, pose[:P,O] or panda-v (see `ncds-drake datasets`)")
+    t.add_argument("--latent-dim", type=int, default=0,
+                   help="learn NCDS in a d-dimensional latent space of an injective-flow VAE (0: no VAE)")
+    t.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills; early stopping)")
+    t.add_argument("--transition-rate", type=float, default=None,
+                   help="rate k of the return to the decoder's manifold, 1/s (default 10 / demo duration)")
     t.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
     t.add_argument("--hidden", type=_hidden, default=_default(N, "hidden"),
                    help="hidden layer widths, comma-separated (default %(default)s)")
@@ -239,9 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=cmd_plot)
 
     s = sub.add_parser("simulate", help="run a skill on the simulated Panda (Drake)")
-    s.add_argument("--skill", required=True, help="a planar (D=2) skill file")
+    s.add_argument("--skill", required=True, help="a skill file: planar (D=2) for the drawing scenarios, "
+                                                  "6-D pose for full_pose, 7-D joint for joint_space")
     s.add_argument("--scenario", default="draw_lasa",
-                   help="draw_lasa, push_recovery, obstacle, or a scenario YAML file")
+                   help="draw_lasa, push_recovery, obstacle (planar; or a scenario YAML file), "
+                        "full_pose or joint_space")
     s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")

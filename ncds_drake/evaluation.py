@@ -99,3 +99,17 @@ def evaluate(skill: Skill, cfg: EvalConfig | None = None) -> dict:
                         "max_ratio": float((gap / gap[:, :1]).max()),
                         "pairs_that_ever_separate": float(growth.any(axis=1).mean())}
     return result
+
+
+def evaluate_latent(skill, cfg: EvalConfig | None = None) -> dict:
+    """A latent skill: accuracy of the decoded rollouts in the ambient units, how well the
+    decoder's manifold holds the demonstrations, and ``evaluate`` of the latent field in z."""
+    x, _ = skill.dataset.stacked()
+    recon = np.linalg.norm(skill.decode(skill.encode(x)) - x, axis=1)
+    distance = skill.manifold_distance(x)
+    return {"skill": skill.metadata.get("dataset"), "dim": skill.dim, "latent_dim": skill.latent_dim,
+            "accuracy": accuracy(skill),
+            "manifold": {"reconstruction_mean": float(recon.mean()), "reconstruction_max": float(recon.max()),
+                         "demo_distance_max": float(distance.max()), "tolerance": skill.manifold_tolerance,
+                         "units": skill.dataset.units},
+            "latent": evaluate(skill.latent, cfg)}

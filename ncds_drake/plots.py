@@ -121,3 +121,35 @@ def _save(fig, path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_latent(skill, path, panels: int = 3) -> Path:
+    """A latent skill: its latent field with the encoded demonstrations (left), then the
+    demonstrations (black) and the decoded rollouts from their starts (orange) in the first
+    ``panels`` pairs of ambient coordinates."""
+    from ncds_drake.evaluation import reproduce_demos
+    pairs = [(i, i + 1) for i in range(0, skill.dim - 1, 2)][:panels]
+    fig, axes = plt.subplots(1, 1 + len(pairs), figsize=(4.2 * (1 + len(pairs)), 4.2))
+    if skill.latent_dim == 2:
+        draw_field(axes[0], skill.latent, title="latent field ż = f(z), d = 2", legend=False)
+    else:
+        for z in skill.latent.dataset.positions:
+            axes[0].plot(z[:, 0], z[:, 1], "k-", lw=1)
+        axes[0].set_title(f"encoded demos, z₁ and z₂ of d = {skill.latent_dim}", fontsize=9)
+    rollouts = reproduce_demos(skill)
+    units = skill.dataset.units
+    for ax, (i, j) in zip(axes[1:], pairs):
+        for k, (p, r) in enumerate(zip(skill.dataset.positions, rollouts)):
+            ax.plot(p[:, i], p[:, j], color="black", lw=1.2, label="demonstrations" if k == 0 else None)
+            ax.plot(r[:, i], r[:, j], color="tab:orange", lw=1.2, label="decoded rollouts" if k == 0 else None)
+        ax.plot(skill.target[i], skill.target[j], marker="*", color="red", ms=12, ls="none")
+        ax.set_xlabel(f"x{i + 1} [{units}]")
+        ax.set_ylabel(f"x{j + 1} [{units}]")
+        ax.set_title(f"{skill.metadata.get('dataset', 'skill')}: coordinates {i + 1}, {j + 1}", fontsize=9)
+    axes[1].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -34,6 +34,20 @@ def _arrays(d: dict) -> dict:
     return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in d.items()}
 
 
+def rollout_step(dt, batch: int, method: str, default: float, dtype: torch.dtype):
+    """A rollout's step: ``default`` for None, a positive number, or (fixed-step methods)
+    one positive step per start as a (batch, 1) tensor."""
+    if dt is None:
+        return default
+    if np.ndim(dt) == 0:
+        return positive(dt, "dt")
+    dt = np.asarray(dt, dtype=np.float64).reshape(-1)
+    if dt.shape != (batch,) or not np.all(dt > 0) or method not in FIXED_STEP:
+        raise NCDSError(f"dt must be a positive number or, for {FIXED_STEP}, a positive "
+                        f"array of shape ({batch},); got shape {dt.shape} with method {method!r}")
+    return torch.from_numpy(dt).to(dtype).unsqueeze(-1)
+
+
 class Skill:
     """A learned contractive velocity field ẋ = f(x) in the demonstrations' units."""
 
@@ -105,16 +119,7 @@ class Skill:
         """
         xt, single = self._batch(x0, "x0")
         steps = positive_int(steps, "steps")
-        if dt is None:
-            dt = self.dataset.dt
-        elif np.ndim(dt) == 0:
-            dt = positive(dt, "dt")
-        else:
-            dt = np.asarray(dt, dtype=np.float64).reshape(-1)
-            if dt.shape != (len(xt),) or not np.all(dt > 0) or method not in FIXED_STEP:
-                raise NCDSError(f"dt must be a positive number or, for {FIXED_STEP}, a positive "
-                                f"array of shape ({len(xt)},); got shape {dt.shape} with method {method!r}")
-            dt = torch.from_numpy(dt).to(self.dtype).unsqueeze(-1)
+        dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)
         with torch.no_grad():
             path = rollout(self.field, xt, steps, dt, method).numpy().astype(np.float64)
         if not np.all(np.isfinite(path)):
@@ -134,21 +139,18 @@ class Skill:
         return atomic_write(path, lambda f: torch.save(self.to_dict(), f), binary=True)
 
     @classmethod
-    def load(cls, path) -> "Skill":
-        """Read a skill file; any problem is one :class:`SkillFileError` naming the file."""
+    def load(cls, path):
+        """Read a skill file (a plain or a latent skill); any problem is one
+        :class:`SkillFileError` naming the file."""
         path = Path(path)
-        if not path.is_file():
-            raise SkillFileError(path, "no such skill file")
-        try:
-            d = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-            raise SkillFileError(path, f"not a readable skill file (truncated, corrupt or foreign): "
-                                       f"{type(exc).__name__}") from None
-        if not isinstance(d, dict) or d.get("format") != SKILL_FORMAT:
-            raise SkillFileError(path, "not an ncds-drake skill file")
-        if int(d.get("version", -1)) > SKILL_VERSION:
-            raise SkillFileError(path, f"skill file version {d['version']} is newer than this "
-                                       f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
+        d = read_skill_file(path)
+        if d.get("kind") == "latent":
+            from ncds_drake.latent_skill import LatentSkill
+            return LatentSkill.from_dict(d, path)
+        return cls.from_dict(d, path)
+
+    @classmethod
+    def from_dict(cls, d: dict, path) -> "Skill":
         try:
             model = build_field(NCDSConfig(**d["model_config"]))
             model.load_state_dict(d["state_dict"])
@@ -158,3 +160,19 @@ class Skill:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise SkillFileError(path, f"skill file is incomplete or inconsistent: {exc}") from None
 
+
+def read_skill_file(path: Path) -> dict:
+    """The checked dictionary of a skill file (``weights_only``: nothing is unpickled as code)."""
+    if not path.is_file():
+        raise SkillFileError(path, "no such skill file")
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+        raise SkillFileError(path, f"not a readable skill file (truncated, corrupt or foreign): "
+                                   f"{type(exc).__name__}") from None
+    if not isinstance(d, dict) or d.get("format") != SKILL_FORMAT:
+        raise SkillFileError(path, "not an ncds-drake skill file")
+    if int(d.get("version", -1)) > SKILL_VERSION:
+        raise SkillFileError(path, f"skill file version {d['version']} is newer than this "
+                                   f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
+    return d

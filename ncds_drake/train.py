@@ -117,7 +117,8 @@ def fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
         losses.append(epoch_loss)
         sched.step()
         bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
-        if epoch_loss < best * (1 - cfg.min_delta):
+        improved = best == float("inf") or epoch_loss < best - cfg.min_delta * abs(best)  # negative losses too (−ELBO)
+        if improved:
             best, stale = epoch_loss, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
@@ -159,3 +160,46 @@ def train_skill(dataset: Dataset, model_config: NCDSConfig | None = None,
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     return Skill(model.cpu(), scaling, dataset, metadata, train_config=asdict(cfg))
 
+
+
+def train_vae(dataset: Dataset, vae_config, cfg: TrainConfig):
+    """Fit the latent model's VAE by maximising the ELBO (paper Algorithm Training, line 5)."""
+    from ncds_drake.latent import LatentVAE
+    torch.manual_seed(cfg.seed)
+    x, _ = dataset.stacked()
+    x = torch.as_tensor(x[::cfg.subsample], dtype=torch.float32)
+    vae = LatentVAE(vae_config)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    history = fit(vae, len(x), lambda idx: -vae.elbo(x[idx], generator), cfg)
+    return vae.eval(), history
+
+
+def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: NCDSConfig | None = None,
+                       train_config: TrainConfig | None = None, vae_train: TrainConfig | None = None,
+                       vae_options: dict | None = None, transition_rate: float | None = None):
+    """Latent NCDS (paper Algorithm Training): train the VAE, encode the demonstrations,
+    estimate latent velocities, train an NCDS (any variant ``model_config`` names) on them."""
+    from ncds_drake.latent import VAEConfig, check_first_cover, fit_normalisation
+    from ncds_drake.latent_skill import LatentSkill, default_transition_rate, latent_dataset
+    started = time.perf_counter()
+    cfg = train_config or TrainConfig()
+    x, _ = dataset.stacked()
+    center, scale = fit_normalisation(x, dataset.orientation)
+    vae_config = VAEConfig(dim=dataset.dim, latent_dim=latent_dim, orientation=dataset.orientation,
+                           center=center, scale=scale, **(vae_options or {}))
+    check_first_cover(x, dataset.orientation)
+    vae, vae_history = train_vae(dataset, vae_config, vae_train or cfg)
+    zs = latent_dataset(vae, dataset)
+    mcfg = model_config or NCDSConfig(dim=latent_dim)
+    latent = train_skill(zs, mcfg if mcfg.dim == latent_dim else NCDSConfig(**{**asdict(mcfg), "dim": latent_dim}), cfg)
+    with torch.no_grad():
+        r = torch.cat([vae.encode(torch.as_tensor(p, dtype=torch.float32))[1].norm(dim=-1) for p in dataset.positions])
+    transition = {"rate": transition_rate or default_transition_rate(dataset), "tolerance": max(float(r.max()), 1e-6)}
+    metadata = {"dataset": dataset.name, "units": dataset.units, "kind": "latent", "latent_dim": latent_dim,
+                "vae_seconds": float(vae_history["seconds"]), "vae_epochs": int(vae_history["epochs"]),
+                "vae_final_loss": float(vae_history["best_loss"]),
+                "vae_loss_history": [float(v) for v in vae_history["losses"]],
+                "latent_training_seconds": latent.metadata["training_seconds"],
+                "training_seconds": time.perf_counter() - started, "train_config": asdict(cfg),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return LatentSkill(vae, latent, dataset, metadata, transition)

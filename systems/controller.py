@@ -40,9 +40,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from .panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
+from .torque_command import TorqueCommandSystem
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,7 @@ def _symmetric_sqrt(A: np.ndarray) -> np.ndarray:
     return (Q * np.sqrt(np.clip(eigenvalues, 0.0, None))) @ Q.T
 
 
-class CartesianImpedanceController(LeafSystem):
+class CartesianImpedanceController(TorqueCommandSystem):
     """Cartesian impedance controller for the Panda arm (see the module docstring).
 
     Input ports:
@@ -142,36 +142,17 @@ class CartesianImpedanceController(LeafSystem):
 
         self._K = np.diag(gains.task_stiffness)
         self._K_damping = np.diag(gains.damping_design_stiffness)
-        self._B = plant.MakeActuationMatrix()  # nv × nu selection matrix
-        self._effort_limit = np.array([plant.get_joint_actuator(index).effort_limit()
-                                       for index in plant.GetJointActuatorIndices()])
         nx = plant.num_positions() + plant.num_velocities()
-        nu = plant.num_actuated_dofs()
-
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._pose_port = self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", 6)
-        inputs = {self.input_port_ticket(port.get_index())
-                  for port in (self._state_port, self._pose_port, self._velocity_port)}
-        self._command = self.DeclareCacheEntry(
-            "impedance command (clipped torque, saturated flag)",
-            ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(nu), False)),
-                          calc=self._CalcCommand),
-            prerequisites_of_calc=inputs)
-        self.DeclareVectorOutputPort("torque", nu, self._CalcTorque, prerequisites_of_calc=inputs)
-        self.DeclareVectorOutputPort("saturated", 1, self._CalcSaturated, prerequisites_of_calc=inputs)
+        self._declare_command(plant, [self._state_port, self._pose_port, self._velocity_port], "impedance command")
 
     @property
     def gains(self) -> ImpedanceGains:
         return self._gains
 
-    def _finite_input(self, port, value):
-        if not np.all(np.isfinite(value)):
-            raise RuntimeError(f"CartesianImpedanceController: input port '{port.get_name()}' holds "
-                               f"NaN or inf: {np.array2string(np.asarray(value), precision=4)}")
-        return value
-
-    def _CalcCommand(self, context, value):
+    def _tau(self, context) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         x = self._finite_input(self._state_port, self._state_port.Eval(context))
         X_WE_des = self._pose_port.Eval(context)
@@ -212,15 +193,6 @@ class CartesianImpedanceController(LeafSystem):
 
         tau = np.zeros(plant.num_velocities())
         tau[self._arm_v] = J_WE.T @ F + N_T @ tau0 + tau_g[self._arm_v]
-        tau[self._finger_v] = (gains.finger_stiffness * (self._q_nominal_fingers - q[self._finger_q])
-                               - gains.finger_damping * v[self._finger_v] + tau_g[self._finger_v])
-
-        u = self._B.T @ tau
-        u_clipped = np.clip(u, -self._effort_limit, self._effort_limit)
-        value.set_value((u_clipped, bool(np.any(u_clipped != u))))
-
-    def _CalcTorque(self, context, output: BasicVector):
-        output.SetFromVector(self._command.Eval(context)[0])
-
-    def _CalcSaturated(self, context, output: BasicVector):
-        output.SetAtIndex(0, 1.0 if self._command.Eval(context)[1] else 0.0)
+        tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_nominal_fingers,
+                                                 gains.finger_stiffness, gains.finger_damping)
+        return tau

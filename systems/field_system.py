@@ -44,3 +44,13 @@ class VelocityFieldSystem(LeafSystem):
         except NCDSError as exc:
             raise RuntimeError(f"VelocityFieldSystem at t={context.get_time():.3f} s: {exc}") from None
         discrete_state.get_mutable_vector().SetFromVector(v)
+
+
+def skill_field_system(skill, rate: float = 200.0, compile: bool = False) -> LeafSystem:
+    """The field system a skill needs: ``LatentSkillSystem`` for a latent skill (``compile``
+    applies to it), ``VelocityFieldSystem`` otherwise. Both have the ports ``state`` → ``velocity``."""
+    from ncds_drake.latent_skill import LatentSkill
+    from ncds_drake.systems.latent_system import LatentSkillSystem
+    if isinstance(skill, LatentSkill):
+        return LatentSkillSystem(skill, rate, compile=compile)
+    return VelocityFieldSystem(skill, rate)

@@ -86,3 +86,15 @@ def add_table(plant, parser: Parser | None = None):
     register_models(parser)
     (table,) = parser.AddModels(url=TABLE_URL)
     return table
+
+
+def add_panda_on_table(builder, time_step: float = 1e-3):
+    """A finalized MultibodyPlant (discrete, ``time_step``) with the bundled Panda and the
+    table, and its SceneGraph, added to ``builder``: the scene of the robot scenarios."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
+    parser = Parser(plant)
+    add_panda(plant, parser)
+    add_table(plant, parser)
+    plant.Finalize()
+    return plant, scene_graph

@@ -1,17 +1,14 @@
 """Run a station and measure what the issue asks for: the TCP path, the final error, the
 paper's metric against the mapped demonstration, obstacle clearance, real-time factor."""
 
-import time
 
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.systems.analysis import Simulator
 
-from ncds_drake.errors import NCDSError
 from ncds_drake.metrics import paper_dtwd
 from ncds_drake.systems.scenario import Scenario, load_scenario
 from ncds_drake.systems.station import Station, build_station
-from ncds_drake.systems.visualization import draw_trace, save_replay
+from ncds_drake.systems.run_loop import advance, publish_replay
 
 
 def cylinder_clearance(positions: np.ndarray, obstacles_world: list) -> float | None:
@@ -29,21 +26,7 @@ def run(station: Station, duration: float | None = None, html=None) -> dict:
     NCDSError naming the time and the cause.
     """
     duration = float(station.scenario.duration if duration is None else duration)
-    if not (np.isfinite(duration) and duration > 0):
-        raise NCDSError(f"duration must be a positive number of seconds, got {duration}")
-    simulator = Simulator(station.diagram)
-    context = simulator.get_mutable_context()
-    station.plant.SetPositions(station.plant.GetMyMutableContextFromRoot(context), station.q0)
-    meshcat = station.meshcat
-    if meshcat is not None:
-        meshcat.StartRecording(frames_per_second=32.0)
-    start = time.perf_counter()
-    try:
-        simulator.Initialize()
-        simulator.AdvanceTo(duration)
-    except RuntimeError as exc:
-        raise NCDSError(f"simulation stopped at t={context.get_time():.3f} s: {exc}") from None
-    wall = time.perf_counter() - start
+    context, wall = advance(station, duration)
     log_p = station.loggers["position"].FindLog(context)
     times, positions = log_p.sample_times(), log_p.data().T
     tm = station.table_map
@@ -59,13 +42,24 @@ def run(station: Station, duration: float | None = None, html=None) -> dict:
         "scale_m_per_unit": tm.scale, "times": times.tolist(), "tcp_path": positions.tolist(),
         "mapped_demo": demo_W.tolist(), "mapped_target": target_W.tolist(),
     }
-    if meshcat is not None:
-        draw_trace(meshcat, times, positions)
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        if html:
-            result["html"] = str(save_replay(meshcat, html))
+    result.update(publish_replay(station.meshcat, times, positions, html))
     return result
+
+
+ROBOT_SCENARIOS = ("full_pose", "joint_space")
+
+
+def run_robot_scenario(skill, name: str, duration=None, html=None, meshcat=None, compile=None) -> dict:
+    """``full_pose`` (a 6-D pose skill, position and orientation tracked) or ``joint_space`` (a
+    7-D joint skill). A latent skill is compiled with ``torch.compile`` unless ``compile=False``."""
+    from ncds_drake.latent_skill import LatentSkill
+    from ncds_drake.systems.joint_station import build_joint_station, run_joint
+    from ncds_drake.systems.pose import build_pose_station, run_pose
+    compile = isinstance(skill, LatentSkill) if compile is None else compile
+    duration = 10.0 if duration is None else duration
+    if name == "full_pose":
+        return run_pose(build_pose_station(skill, duration, meshcat=meshcat, compile=compile), html=html)
+    return run_joint(build_joint_station(skill, duration, meshcat=meshcat, compile=compile), html=html)
 
 
 def simulate(skill, scenario, duration: float | None = None, html=None, meshcat: bool = False) -> dict:
@@ -74,12 +68,13 @@ def simulate(skill, scenario, duration: float | None = None, html=None, meshcat:
     Meshcat is started when it is asked for or when a replay ``html`` file is wanted; its
     address is in the result (``meshcat_url``). Nothing waits for a browser.
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    viewer = None
-    if meshcat or html:
-        viewer = Meshcat()
-    result = run(build_station(skill, scenario, meshcat=viewer), duration, html=html)
+    viewer = Meshcat() if (meshcat or html) else None
+    if scenario in ROBOT_SCENARIOS:
+        result = run_robot_scenario(skill, scenario, duration, html, viewer)
+    else:
+        if not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        result = run(build_station(skill, scenario, meshcat=viewer), duration, html=html)
     if viewer is not None:
         result["meshcat_url"] = viewer.web_url()
     return result

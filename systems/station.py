@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Cylinder as CylinderShape
-from pydrake.geometry import Rgba
 from pydrake.math import RigidTransform, RotationMatrix, RollPitchYaw
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser

@@ -7,7 +7,7 @@ from ncds_drake.data import load_lasa
 from ncds_drake.ncds import NCDSConfig
 from ncds_drake.train import TrainConfig, train_skill
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)   # single-state queries are ~10x slower with 2 threads on 2 busy cores
 
 SMALL_MODEL = dict(hidden=(32, 32))
 SMALL_TRAIN = dict(epochs=40, subsample=10, batch_size=64, lr=5e-3, progress=False)

@@ -17,7 +17,7 @@ def test_all_thirty_shapes_by_name():
 def test_unknown_shape_lists_valid_names():
     with pytest.raises(NCDSError, match="unknown LASA shape 'Angel'.*Angle"):
         load_lasa("Angel")
-    with pytest.raises(NCDSError, match="expected 'lasa:NAME'"):
+    with pytest.raises(NCDSError, match="expected .lasa:NAME.*panda-v"):
         load_dataset("kit:walk")
 
 
@@ -88,3 +88,24 @@ def test_dataset_round_trips_through_arrays():
     assert back.n_demos == ds.n_demos and back.name == ds.name
     for a, b in zip(ds.positions, back.positions):
         np.testing.assert_array_equal(a, b)
+
+
+def test_dataset_specs_for_the_latent_sets():
+    assert load_dataset("lasa4d").dim == 4 and load_dataset("lasa8d").dim == 8
+    assert load_dataset("lasa8d").name == "lasa8d"
+    big = load_dataset("lasa44")
+    assert big.dim == 44 and big.n_demos == 7
+    assert load_dataset("lasa4d:Line,Sine").name == "lasa4d:Line,Sine"
+    with pytest.raises(NCDSError, match="lasa8d stacks 4 LASA shapes; got 2"):
+        load_dataset("lasa8d:Angle,Sine")
+    with pytest.raises(NCDSError, match="pose takes two LASA shapes"):
+        load_dataset("pose:Angle")
+    assert load_dataset("pose").orientation == (3,) and load_dataset("panda-v").dim == 7
+
+
+def test_stacked_velocities_use_each_demos_own_interval():
+    ds = load_dataset("lasa:Angle,Sine")
+    for p, v, t in zip(ds.positions, ds.velocities, ds.times):
+        fd = np.gradient(p, t, axis=0)[5:-5]
+        rel = np.linalg.norm(fd - v[5:-5], axis=1) / np.linalg.norm(v[5:-5], axis=1).clip(1e-9)
+        assert np.median(rel) < 0.02

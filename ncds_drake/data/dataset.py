@@ -22,8 +22,10 @@ class Dataset:
     times: list[np.ndarray]
     target: np.ndarray
     units: str = "unitless"
+    orientation: tuple[int, ...] = ()   # start index of each rotation-vector triple (rad, first cover)
 
     def __post_init__(self):
+        self.orientation = tuple(int(i) for i in np.asarray(self.orientation).reshape(-1))
         if not self.positions:
             raise NCDSError(f"dataset {self.name!r} has no demonstrations")
         self.positions = [np.asarray(p, dtype=np.float64) for p in self.positions]
@@ -73,7 +75,7 @@ class Dataset:
                 "lengths": np.array([len(p) for p in self.positions]),
                 "positions": np.concatenate(self.positions),
                 "velocities": np.concatenate(self.velocities),
-                "times": np.concatenate(self.times)}
+                "times": np.concatenate(self.times), "orientation": np.array(self.orientation, dtype=np.int64)}
 
     @classmethod
     def from_arrays(cls, d: dict) -> "Dataset":
@@ -81,7 +83,7 @@ class Dataset:
         split = lambda a: np.split(np.asarray(a), cuts)  # noqa: E731
         return cls(name=str(d["name"]), units=str(d["units"]), target=np.asarray(d["target"]),
                    positions=split(d["positions"]), velocities=split(d["velocities"]),
-                   times=split(d["times"]))
+                   times=split(d["times"]), orientation=tuple(np.asarray(d.get("orientation", ())).tolist()))
 
 
 def preprocess(dataset: Dataset, drop_first: int = 10, min_speed: float = 0.01) -> Dataset:
@@ -108,7 +110,7 @@ def preprocess(dataset: Dataset, drop_first: int = 10, min_speed: float = 0.01) 
         positions.append(p)
         velocities.append(v)
         times.append(t[start:] - t[start])
-    return Dataset(dataset.name, positions, velocities, times, target, dataset.units)
+    return Dataset(dataset.name, positions, velocities, times, target, dataset.units, dataset.orientation)
 
 
 @dataclass

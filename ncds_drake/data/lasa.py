@@ -58,28 +58,18 @@ def load_lasa(name: str, drop_first: int = 10) -> Dataset:
 def load_lasa_stacked(names: list[str], drop_first: int = 10) -> Dataset:
     """LASA-2kD: demo i of each of the k shapes concatenated into one 2k-D trajectory.
 
-    The first shape's samples set the clock; shape j's velocities are rescaled by
-    dt_j / dt_1 so that they remain the time derivative of the stacked positions. Demos are
+    The first shape's samples set the clock; shape j's velocities in demo i are rescaled by
+    dt_ij / dt_i1 so that they remain the time derivative of the stacked positions. Demos are
     aligned at their common end (the target) and cut to the shortest.
     """
     parts = [load_lasa(n, drop_first) for n in names]
     n_demos = min(p.n_demos for p in parts)
     positions, velocities, times = [], [], []
-    dts = [p.dt for p in parts]
     for i in range(n_demos):
         T = min(len(p.positions[i]) for p in parts)
+        dts = [np.mean(np.diff(p.times[i])) for p in parts]    # each demo has its own interval
         positions.append(np.hstack([p.positions[i][-T:] for p in parts]))
         velocities.append(np.hstack([p.velocities[i][-T:] * (dt / dts[0]) for p, dt in zip(parts, dts)]))
         times.append(parts[0].times[i][-T:] - parts[0].times[i][-T])
     target = np.concatenate([p.target for p in parts])
     return Dataset("+".join(names), positions, velocities, times, target, units="mm")
-
-
-def load_dataset(spec: str, drop_first: int = 10) -> Dataset:
-    """Parse a dataset spec: ``lasa:Angle`` (2-D) or ``lasa:Angle,Sine[,…]`` (stacked 2k-D)."""
-    kind, _, rest = spec.partition(":")
-    if kind != "lasa" or not rest:
-        raise NCDSError(f"unknown dataset {spec!r}; expected 'lasa:NAME' or 'lasa:NAME1,NAME2,...' "
-                        "(see `ncds-drake datasets`)")
-    names = [check_name(n.strip()) for n in rest.split(",")]
-    return load_lasa(names[0], drop_first) if len(names) == 1 else load_lasa_stacked(names, drop_first)

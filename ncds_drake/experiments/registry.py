@@ -25,6 +25,8 @@ class Experiment:
     title: str
     tasks: Callable[[int, bool], list[Task]]
     report: Callable[[list[dict], Path], str]
+    runner: Callable[[Task], dict] = run_task
+    serial: bool = False      # timings: one task at a time, whatever --workers says
 
 
 def _ms(values) -> str:
@@ -259,6 +261,72 @@ def _cert_report(results, out: Path, command: str) -> str:
             "a clean row is no violation at those points, the certified rows also hold by construction.")
 
 
+# latent-accuracy: paper Table comparison_results, columns LASA-4D, LASA-8D and 7 DoF robot.
+LATENT_DATA = {"LASA-4D": ["lasa:Angle,Sine", "lasa:Line,Sharpc"], "LASA-8D": ["lasa8d"], "robot (panda-v)": ["panda-v"]}
+LATENT_MODELS = {"latent NCDS (d = 2)": 2, "NCDS in the ambient space": 0}
+PAPER_LATENT = {"NCDS (paper)": ("0.98", "2.28", "1.18"), "Imitation flow (paper)": ("0.79", "4.69", "2.63"),
+                "Euclideanizing flow (paper)": ("3.23", "10.22", "5.11"), "SEDS (paper)": ("3.08", "4.85", "2.69")}
+
+
+def _latent_tasks(seeds, quick):
+    return [Task(data, label, {}, s, quick, latent_dim=d) for label, d in LATENT_MODELS.items()
+            for sets in LATENT_DATA.values() for data in sets for s in range(seeds)
+            if d or data == "panda-v"]   # ambient NCDS on LASA-4D/8D: see the accuracy experiment
+
+
+def _latent_report(results, out: Path, command: str) -> str:
+    def cell(label, sets, key):
+        return _ms(r[key] for r in results if r["variant"] == label and r["data"] in sets)
+
+    rows = [[label, *[cell(label, sets, "paper_dtwd") for sets in LATENT_DATA.values()]] for label in LATENT_MODELS]
+    rows += [[name, *values] for name, values in PAPER_LATENT.items()]
+    fit = [[f"{label}: {col}", cell(label, sets, "reconstruction_mean"), cell(label, sets, "reconstruction_max"),
+            cell(label, sets, "latent_violation_fraction"), cell(label, sets, "vae_seconds"),
+            cell(label, sets, "train_seconds")]
+           for label, d in LATENT_MODELS.items() if d for col, sets in LATENT_DATA.items()]
+    return (_table(["model", *LATENT_DATA], rows)
+            + "\n\nPaper 'DTWD' (a Chamfer distance; see README) of rollouts from each demonstration's start, in the "
+              "dataset's units: LASA mm, panda-v rad (joint space; the paper does not state its robot units). "
+              "Ambient NCDS on LASA-4D/8D is in docs/results/accuracy.\n\n"
+            + _table(["latent model: data", "demo reconstruction, mean", "max", "latent audit: violating fraction",
+                      "VAE training [s]", "total training [s]"], fit))
+
+
+# latent-timing: paper Table time_comp.
+def _timing_tasks(seeds, quick):
+    from ncds_drake.experiments.timing import CASES
+    return [Task(spec, "timing", {}, 0, quick, latent_dim=d) for d, spec in CASES]
+
+
+def timing_table(results) -> str:
+    from ncds_drake.experiments.timing import PAPER_MS, TARGET_MS
+    rows = []
+    for r in results:
+        key = (r["latent_dim"], r["dim"])
+        best = min(r["eager_ms"], r.get("compiled_ms", r["eager_ms"]))
+        target = TARGET_MS.get(key)
+        verdict = "" if target is None else ("met" if best <= target else f"missed ({best / target:.1f}×)")
+        rows.append([r["data"], r["dim"], f"VAE, d = {r['latent_dim']}" if r["latent_dim"] else "none",
+                     f"{r['eager_ms']:.2f}", f"{r['compiled_ms']:.2f}" if "compiled_ms" in r else "",
+                     f"{r['compile_seconds']:.0f}" if "compile_seconds" in r else "", PAPER_MS.get(key, ""),
+                     f"≤ {target}" if target else "", verdict])
+    return (_table(["data", "D", "latent space", "eager [ms]", "compiled [ms]", "compile [s]", "paper [ms]",
+                    "target [ms]", ""], rows)
+            + "\n\nOne query: a single state in, its velocity out (`skill.velocity(x)`), median of 300 calls, one "
+              "torch thread. For a latent skill it includes the encoding Φ⁻¹(x), the latent NCDS field "
+              "(Gauss–Legendre, 16 nodes) and the decoder's forward-mode JVP. The paper's figures are per "
+              "integration step on its own CPU and GPU.")
+
+
+def _timing_report(results, out: Path, command: str) -> str:
+    return timing_table(results)
+
+
+def _time(task):
+    from ncds_drake.experiments.timing import time_task
+    return time_task(task)
+
+
 EXPERIMENTS = {
     "regularisation": Experiment("Regularisers of ε on LASA Angle", _reg_tasks, _reg_report),
     "lasa-contraction": Experiment("Time outside the data region: constant vs state-independent ε",
@@ -267,6 +335,10 @@ EXPERIMENTS = {
     "accuracy": Experiment("Accuracy on LASA-2D/4D/8D: NCDS and the ablation models", _acc_tasks, _acc_report),
     "ablations": Experiment("Ablations on LASA Angle: ε, activation, model", _abl_tasks, _abl_report),
     "certified": Experiment("NCDS against the certified variants (potential, metric)", _cert_tasks, _cert_report),
+    "latent-accuracy": Experiment("Latent NCDS: accuracy on LASA-4D/8D and the Panda V (joint space)",
+                                  _latent_tasks, _latent_report),
+    "latent-timing": Experiment("Latent NCDS: time of one velocity query", _timing_tasks, _timing_report,
+                                runner=_time, serial=True),
 }
 
 
@@ -282,7 +354,7 @@ def run_experiment(name: str, out, seeds: int = 1, backend: str = "local", worke
     tasks = exp.tasks(seeds, quick)
     for t in tasks:
         t.save_to = str(out / "skills") if name == "ablations" else ""
-    results = run_tasks(run_task, tasks, backend, workers, address)
+    results = run_tasks(exp.runner, tasks, backend, 1 if exp.serial else workers, address)
     command = command or f"ncds-drake experiment {name}"
     table = exp.report(results, out, command)
     atomic_write(out / "results.json", lambda f: json.dump(results, f, indent=2))

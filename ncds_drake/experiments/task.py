@@ -31,6 +31,7 @@ class Task:
     seed: int = 0
     quick: bool = False
     save_to: str = ""      # a folder: keep the trained skill there (for figures)
+    latent_dim: int = 0    # > 0: a latent NCDS through a VAE (``latent_task.py``)
 
 
 def skill_path(task: Task) -> Path:
@@ -40,6 +41,9 @@ def skill_path(task: Task) -> Path:
 
 def run_task(task: Task) -> dict:
     """Train and measure: accuracy, time inside the demo region, designed and realized contraction."""
+    if task.latent_dim:
+        from ncds_drake.experiments.latent_task import run_latent_task
+        return run_latent_task(task)
     start = time.perf_counter()
     ds = load_dataset(task.data)
     model = {**EXPERIMENT_MODEL, **task.model, **(QUICK_MODEL if task.quick else {})}

@@ -1,0 +1,126 @@
+"""Joint-space velocity control of the Panda arm by inverse dynamics, with gravity compensation.
+
+The law, for the 7 arm joints (a joint impedance with zero stiffness that tracks a
+joint-space skill's velocity field q̇_des = f(q)):
+
+    τ = M(q) K_v (q̇_des − q̇) + C(q, q̇) q̇ − τ_g(q)
+
+* ``M(q)`` is the plant's mass matrix (``CalcMassMatrix``; it includes the drives'
+  reflected rotor inertia), ``C(q, q̇) q̇`` the bias term (``CalcBiasTerm``) and τ_g the
+  generalized gravity forces (``CalcGravityGeneralizedForces``), so the arm's closed loop
+  is q̈ = K_v (q̇_des − q̇): each joint's velocity error decays with time constant 1/K_v.
+* The two fingers are held at their nominal opening by a joint PD plus gravity
+  compensation (as in ``CartesianImpedanceController``), which replaces their rows of the law.
+
+Torques are clipped to the actuators' effort limits. Clipping is never silent: the
+``saturated`` output is 1.0 on every evaluation where some actuator was clipped. NaN or
+inf on any input raises ``RuntimeError`` naming the port; bad gains or construction
+arguments raise ``NCDSError``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ncds_drake.errors import NCDSError
+
+from .panda import ARM_JOINTS, FINGER_JOINTS
+from .torque_command import TorqueCommandSystem
+
+
+@dataclass(frozen=True)
+class JointVelocityGains:
+    """Gains of :class:`JointVelocityController`.
+
+    ``velocity_gain`` is K_v [1/s], one value for all 7 joints or one per joint.
+    """
+
+    velocity_gain: float | tuple[float, ...] = 40.0
+    finger_stiffness: float = 100.0  # N/m
+    finger_damping: float = 5.0      # N·s/m
+
+    def __post_init__(self):
+        k = np.asarray(self.velocity_gain, dtype=float).reshape(-1)
+        if k.size == 1:
+            k = np.repeat(k, len(ARM_JOINTS))
+        if k.shape != (len(ARM_JOINTS),) or not np.all(np.isfinite(k)) or np.any(k <= 0):
+            raise NCDSError(f"JointVelocityGains.velocity_gain must be one or {len(ARM_JOINTS)} finite "
+                             f"values > 0 [1/s], got {self.velocity_gain!r}")
+        object.__setattr__(self, "velocity_gain", tuple(float(v) for v in k))
+        for name in ("finger_stiffness", "finger_damping"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise NCDSError(f"JointVelocityGains.{name} must be finite and >= 0, got {value!r}")
+
+    @property
+    def K_v(self) -> np.ndarray:
+        """The diagonal of K_v (7,)."""
+        return np.asarray(self.velocity_gain)
+
+
+class JointVelocityController(TorqueCommandSystem):
+    """Inverse-dynamics joint velocity tracking for the Panda (see the module docstring).
+
+    .. pydrake_system::
+
+        name: JointVelocityController
+        input_ports:
+        - plant_state
+        - desired_velocity
+        output_ports:
+        - torque
+        - saturated
+
+    ``plant_state`` is the plant's [q; v]; ``desired_velocity`` (7) the arm's q̇_des in
+    rad/s (the skill's output). ``torque`` goes to ``plant.get_actuation_input_port()``
+    (``plant.num_actuated_dofs()``: arm and fingers), clipped to the effort limits;
+    ``saturated`` is [1.0] if any actuator was clipped, else [0.0]. Both outputs depend on
+    the inputs only (no algebraic loop with a discrete plant). ``plant`` must be finalized;
+    the controller keeps its own plant context.
+    """
+
+    def __init__(self, plant, gains: JointVelocityGains = JointVelocityGains(), q_fingers=None):
+        super().__init__()
+        if not plant.is_finalized():
+            raise NCDSError("JointVelocityController needs a finalized plant")
+        if not isinstance(gains, JointVelocityGains):
+            raise NCDSError(f"gains must be a JointVelocityGains, got {type(gains).__name__}")
+        missing = [name for name in ARM_JOINTS if not plant.HasJointNamed(name)]
+        if missing:
+            raise NCDSError(f"the plant has no Panda arm joints {missing}")
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._gains = gains
+        arm = [plant.GetJointByName(name) for name in ARM_JOINTS]
+        fingers = [plant.GetJointByName(name) for name in FINGER_JOINTS if plant.HasJointNamed(name)]
+        self._arm_v = np.array([joint.velocity_start() for joint in arm])
+        self._finger_q = np.array([joint.position_start() for joint in fingers], dtype=int)
+        self._finger_v = np.array([joint.velocity_start() for joint in fingers], dtype=int)
+        q_fingers = np.zeros(len(fingers)) if q_fingers is None else np.asarray(q_fingers, dtype=float).ravel()
+        if q_fingers.shape != (len(fingers),) or not np.all(np.isfinite(q_fingers)):
+            raise NCDSError(f"q_fingers must hold {len(fingers)} finite values [m], got {q_fingers}")
+        self._q_fingers = q_fingers
+        self._K_v = gains.K_v
+        nx = plant.num_positions() + plant.num_velocities()
+        self._state_port = self.DeclareVectorInputPort("plant_state", nx)
+        self._velocity_port = self.DeclareVectorInputPort("desired_velocity", len(ARM_JOINTS))
+        self._declare_command(plant, [self._state_port, self._velocity_port], "inverse-dynamics command")
+
+    @property
+    def gains(self) -> JointVelocityGains:
+        return self._gains
+
+    def _tau(self, context) -> np.ndarray:
+        plant, ctx, gains = self._plant, self._plant_context, self._gains
+        x = self._finite_input(self._state_port, self._state_port.Eval(context))
+        v_des = self._finite_input(self._velocity_port, self._velocity_port.Eval(context))
+        plant.SetPositionsAndVelocities(ctx, x)
+        q, v = x[:plant.num_positions()], x[plant.num_positions():]
+
+        vdot_des = np.zeros(plant.num_velocities())
+        vdot_des[self._arm_v] = self._K_v * (v_des - v[self._arm_v])
+        tau_g = -plant.CalcGravityGeneralizedForces(ctx)
+        tau = plant.CalcMassMatrix(ctx) @ vdot_des + plant.CalcBiasTerm(ctx) + tau_g
+        tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_fingers,
+                                                 gains.finger_stiffness, gains.finger_damping)
+        return tau
