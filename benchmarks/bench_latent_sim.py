@@ -2,7 +2,7 @@
 skills (models/skills/pose.skill, models/skills/panda_v.skill; `make skill` retrains them):
 
 - joint_space: the V-shape skill reproduced, its target reached within 5 mm at the TCP;
-- full_pose and joint_space at real-time factor ≥ 1.0 (plant 1 kHz, latent field 200 Hz,
+- full_pose and joint_space at real-time factor ≥ 1.0 (plant 1 kHz, latent field 25 / 50 Hz,
   compiled with torch.compile; the one-off compile time is reported, not counted).
 Every start demonstration is run for ``--duration`` simulated seconds.
 Run: python benchmarks/bench_latent_sim.py [--duration 10]
@@ -18,6 +18,7 @@ from _common import table, write_report
 from ncds_drake.skill import Skill
 from ncds_drake.systems.joint_station import build_joint_station, run_joint
 from ncds_drake.systems.pose import build_pose_station, run_pose
+from ncds_drake.systems.simulate import LATENT_FIELD_RATE
 
 SKILLS = Path(__file__).resolve().parent.parent / "models" / "skills"
 
@@ -26,6 +27,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--demos", type=int, nargs="*", default=[0, 3, 6])
+    p.add_argument("--rate", type=float, help="latent field rate [Hz] (default: the scenario's, LATENT_FIELD_RATE)")
     a = p.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -34,22 +36,23 @@ def main():
         start = time.perf_counter()
         skill.compile()
         compile_s = time.perf_counter() - start
+        rate = a.rate or LATENT_FIELD_RATE[name]
         for demo in a.demos:
             if name == "full_pose":
-                r = run_pose(build_pose_station(skill, a.duration, start_demo=demo))
+                r = run_pose(build_pose_station(skill, a.duration, rate, start_demo=demo))
                 error = f"{r['final_position_error_mm']:.2f} mm, {r['final_orientation_error_deg']:.2f}°"
                 ok = None
             else:
-                r = run_joint(build_joint_station(skill, a.duration, start_demo=demo))
+                r = run_joint(build_joint_station(skill, a.duration, rate, start_demo=demo))
                 error = f"{r['final_tcp_error_mm']:.2f} mm (joints {r['final_joint_error_rad']:.4f} rad)"
                 ok = r["final_tcp_error_mm"] <= 5.0
             rtf = r["real_time_factor"]
-            rows.append([name, demo, error, "met" if ok else ("" if ok is None else "MISSED"),
+            rows.append([name, f"{rate:g}", demo, error, "met" if ok else ("" if ok is None else "MISSED"),
                          f"{r['path_paper_dtwd_mm']:.1f}", f"{rtf:.2f}", "met" if rtf >= 1.0 else "MISSED",
                          f"{compile_s:.0f}"])
-    body = (table(["scenario", "start demo", "final error (TCP)", "≤ 5 mm", "TCP path vs demo, paper 'DTWD' [mm]",
+    body = (table(["scenario", "field [Hz]", "start demo", "final error (TCP)", "≤ 5 mm", "TCP path vs demo, paper 'DTWD' [mm]",
                    "real-time factor", "≥ 1.0", "compile [s]"], rows)
-            + f"\n\n{a.duration:g} s simulated per run; plant 1 kHz, latent field 200 Hz (zero-order hold), "
+            + f"\n\n{a.duration:g} s simulated per run; plant 1 kHz, latent field at the rate shown (zero-order hold), "
               "one torch thread, no Meshcat.")
     write_report("latent_sim", "Latent skills on the Panda: full_pose and joint_space", body)
 

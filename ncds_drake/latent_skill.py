@@ -40,6 +40,7 @@ class LatentSkill:
         self.transition_rate = positive(transition["rate"], "transition rate k")
         self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
         self._compiled = None
+        self.compile_error = None     # the compiled query's largest relative deviation, once compiled
         if latent.dim != vae.latent_dim:
             raise NCDSError(f"the latent skill has D={latent.dim}, the VAE's latent dimension is {vae.latent_dim}")
 
@@ -72,33 +73,50 @@ class LatentSkill:
         s = self.gate(z_e.norm(dim=-1, keepdim=True))
         return torch.cat([s * self.latent.field(z), -self.transition_rate * z_e], dim=-1)
 
-    def _query(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        u = self.vae.chart_inverse(x)
-        return torch.func.jvp(self.vae.chart, (u,), (self.chart_velocity(u),))[1], u
+    def _push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
+        return torch.func.jvp(self.vae.chart, (u,), (u_dot,))[1]
 
     def query(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(ẋ, u): the ambient velocity J_Φ(u) u̇ (one forward-mode JVP, no finite
         differences) and the chart coordinates u = Φ⁻¹(x) = [z, z_e], for a batch (B, D)."""
         if self._compiled is not None and not torch.is_grad_enabled():
-            return self._compiled(x)
-        return self._query(x)
+            inverse, push_forward = self._compiled
+        else:
+            inverse, push_forward = self.vae.chart_inverse, self._push_forward
+        u = inverse(x)
+        return push_forward(u, self.chart_velocity(u)), u
 
     def field(self, x: torch.Tensor) -> torch.Tensor:
         """ẋ for a torch batch (B, D); differentiable."""
         return self.query(x)[0]
 
-    def compile(self) -> "LatentSkill":
-        """Compile the ambient query with ``torch.compile``: tens of seconds once (cached on
-        disk by torch), then several times faster. The Drake scenarios and the timing
-        benchmark use it; without a C++ compiler it fails with a clear error."""
+    def compile(self, tolerance: float = 1e-3) -> "LatentSkill":
+        """Compile the chart's two passes, u = Φ⁻¹(x) and the JVP of Φ, with ``torch.compile``
+        (tens of seconds once, cached on disk by torch; the latent field stays eager). The
+        compiled query is checked against the eager one on the demonstrations and refused
+        if any velocity differs by more than ``tolerance`` (relative; float32 round-off alone
+        puts eager queries of the bundled skills up to 1.7e-4 from float64, and compiling
+        the whole query, latent field included, was 7–45% off: torch.compile mishandles
+        the autograd passes inside the metric model's field, so those stay eager). Used by the Drake
+        scenarios and the timing benchmark; without a C++ compiler it fails clearly."""
+        x = torch.as_tensor(np.concatenate([p[::25] for p in self.dataset.positions]), dtype=self.dtype)
+        with torch.no_grad():
+            reference = self._push_forward(self.vae.chart_inverse(x), self.chart_velocity(self.vae.chart_inverse(x)))
         try:
-            self._compiled = torch.compile(self._query, dynamic=False)
+            self._compiled = (torch.compile(self.vae.chart_inverse, dynamic=False),
+                              torch.compile(self._push_forward, dynamic=False))
             with torch.no_grad():
-                self._compiled(torch.as_tensor(self.target[None], dtype=self.dtype))
+                fast = torch.cat([self.query(row[None])[0] for row in x])
         except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
             self._compiled = None
             raise NCDSError(f"torch.compile failed for this latent skill ({type(exc).__name__}: {exc}); "
                             "run without compiling") from None
+        error = float(((fast - reference).norm(dim=-1) / reference.norm(dim=-1).clamp_min(1e-12)).max())
+        if not error <= tolerance:
+            self._compiled = None
+            raise NCDSError(f"the compiled query differs from the eager one by {error:.2e} (relative, "
+                            f"tolerance {tolerance:g}); run without compiling")
+        self.compile_error = error
         return self
 
     def _batch(self, x, name="state") -> tuple[torch.Tensor, bool]:

@@ -47,6 +47,13 @@ def run(station: Station, duration: float | None = None, html=None) -> dict:
 
 
 ROBOT_SCENARIOS = ("full_pose", "joint_space")
+# A latent skill's query (encode, latent field, decoded JVP) takes several milliseconds even
+# compiled (the metric model's chart Jacobian stays eager), so the robot scenarios hold it
+# longer than a plain skill's 200 Hz. Measured (benchmarks/bench_latent_sim.py, bundled
+# skills): full_pose runs at real-time factor 0.69 at 50 Hz and 1.12 at 25 Hz; joint_space
+# at 25 Hz ends 178 mm off its target (the hold destabilises the return to the manifold),
+# at 50 Hz within 2.1 mm at real-time factor 1.17.
+LATENT_FIELD_RATE = {"full_pose": 25.0, "joint_space": 50.0}
 
 
 def run_robot_scenario(skill, name: str, duration=None, html=None, meshcat=None, compile=None) -> dict:
@@ -55,11 +62,13 @@ def run_robot_scenario(skill, name: str, duration=None, html=None, meshcat=None,
     from ncds_drake.latent_skill import LatentSkill
     from ncds_drake.systems.joint_station import build_joint_station, run_joint
     from ncds_drake.systems.pose import build_pose_station, run_pose
-    compile = isinstance(skill, LatentSkill) if compile is None else compile
+    latent = isinstance(skill, LatentSkill)
+    compile = latent if compile is None else compile
     duration = 10.0 if duration is None else duration
+    rate = LATENT_FIELD_RATE[name] if latent else 200.0
     if name == "full_pose":
-        return run_pose(build_pose_station(skill, duration, meshcat=meshcat, compile=compile), html=html)
-    return run_joint(build_joint_station(skill, duration, meshcat=meshcat, compile=compile), html=html)
+        return run_pose(build_pose_station(skill, duration, rate, meshcat=meshcat, compile=compile), html=html)
+    return run_joint(build_joint_station(skill, duration, rate, meshcat=meshcat, compile=compile), html=html)
 
 
 def simulate(skill, scenario, duration: float | None = None, html=None, meshcat: bool = False) -> dict:

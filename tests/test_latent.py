@@ -155,3 +155,16 @@ def test_latent_skill_system_in_a_diagram(latent4d):
     assert np.isclose(sys.GetOutputPort("manifold_distance").Eval(ctx)[0], latent4d.manifold_distance(x), atol=1e-6)
     with pytest.raises(NCDSError, match="LatentSkill"):
         LatentSkillSystem(latent4d.latent)
+
+
+@pytest.mark.slow
+def test_compiled_query_matches_the_eager_one(latent4d):
+    """torch.compile takes tens of seconds; compile() itself refuses a query that differs."""
+    x = latent4d.dataset.positions[2][::60]
+    eager = latent4d.velocity(x)
+    latent4d.compile()
+    try:
+        assert latent4d.compile_error <= 1e-3
+        assert np.allclose(np.stack([latent4d.velocity(row) for row in x]), eager, rtol=1e-3, atol=1e-6)
+    finally:
+        latent4d._compiled = None

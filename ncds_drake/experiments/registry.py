@@ -263,13 +263,14 @@ def _cert_report(results, out: Path, command: str) -> str:
 
 # latent-accuracy: paper Table comparison_results, columns LASA-4D, LASA-8D and 7 DoF robot.
 LATENT_DATA = {"LASA-4D": ["lasa:Angle,Sine", "lasa:Line,Sharpc"], "LASA-8D": ["lasa8d"], "robot (panda-v)": ["panda-v"]}
-LATENT_MODELS = {"latent NCDS (d = 2)": 2, "NCDS in the ambient space": 0}
+LATENT_MODELS = {"latent NCDS (d = 2)": (2, {}), "latent metric model (d = 2)": (2, {"model": "metric"}),
+                 "NCDS in the ambient space": (0, {})}
 PAPER_LATENT = {"NCDS (paper)": ("0.98", "2.28", "1.18"), "Imitation flow (paper)": ("0.79", "4.69", "2.63"),
                 "Euclideanizing flow (paper)": ("3.23", "10.22", "5.11"), "SEDS (paper)": ("3.08", "4.85", "2.69")}
 
 
 def _latent_tasks(seeds, quick):
-    return [Task(data, label, {}, s, quick, latent_dim=d) for label, d in LATENT_MODELS.items()
+    return [Task(data, label, model, s, quick, latent_dim=d) for label, (d, model) in LATENT_MODELS.items()
             for sets in LATENT_DATA.values() for data in sets for s in range(seeds)
             if d or data == "panda-v"]   # ambient NCDS on LASA-4D/8D: see the accuracy experiment
 
@@ -281,15 +282,21 @@ def _latent_report(results, out: Path, command: str) -> str:
     rows = [[label, *[cell(label, sets, "paper_dtwd") for sets in LATENT_DATA.values()]] for label in LATENT_MODELS]
     rows += [[name, *values] for name, values in PAPER_LATENT.items()]
     fit = [[f"{label}: {col}", cell(label, sets, "reconstruction_mean"), cell(label, sets, "reconstruction_max"),
-            cell(label, sets, "latent_violation_fraction"), cell(label, sets, "vae_seconds"),
-            cell(label, sets, "train_seconds")]
-           for label, d in LATENT_MODELS.items() if d for col, sets in LATENT_DATA.items()]
+            cell(label, sets, "final_distance_to_target"), cell(label, sets, "latent_violation_fraction"),
+            cell(label, sets, "vae_seconds"), cell(label, sets, "train_seconds")]
+           for label, (d, _model) in LATENT_MODELS.items() if d for col, sets in LATENT_DATA.items()]
     return (_table(["model", *LATENT_DATA], rows)
             + "\n\nPaper 'DTWD' (a Chamfer distance; see README) of rollouts from each demonstration's start, in the "
               "dataset's units: LASA mm, panda-v rad (joint space; the paper does not state its robot units). "
               "Ambient NCDS on LASA-4D/8D is in docs/results/accuracy.\n\n"
-            + _table(["latent model: data", "demo reconstruction, mean", "max", "latent audit: violating fraction",
-                      "VAE training [s]", "total training [s]"], fit))
+            + _table(["latent model: data", "demo reconstruction, mean", "max",
+                      "largest distance to the target at the demo's end time", "latent audit: violating fraction",
+                      "VAE training [s]", "total training [s]"], fit)
+            + "\n\nReconstruction: ‖μ(m(x)) − x‖ over the demonstration samples; distances in the dataset's units. "
+              "The rollouts last as long as each demonstration, so a distance at the end "
+              "time may only mean a slow arrival. The metric model contracts by construction (in the metric of its "
+              "learned chart), so it has no equilibrium but the target's; NCDS's realized latent field violates "
+              "contraction (violating fraction), and on the Panda V its rollouts stop 0.47–0.54 rad short.")
 
 
 # latent-timing: paper Table time_comp.
