@@ -184,10 +184,10 @@ def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: NCDSConf
     started = time.perf_counter()
     cfg = train_config or TrainConfig()
     x, _ = dataset.stacked()
+    check_first_cover(x, dataset.orientation)
     center, scale = fit_normalisation(x, dataset.orientation)
     vae_config = VAEConfig(dim=dataset.dim, latent_dim=latent_dim, orientation=dataset.orientation,
                            center=center, scale=scale, **(vae_options or {}))
-    check_first_cover(x, dataset.orientation)
     vae, vae_history = train_vae(dataset, vae_config, vae_train or cfg)
     zs = latent_dataset(vae, dataset)
     mcfg = model_config or NCDSConfig(dim=latent_dim)

@@ -17,7 +17,11 @@ def test_quick_run_writes_its_report(name, tmp_path):
     assert text.startswith("# ") and "| " in text and "paper" in text
     results = json.loads((tmp_path / name / "results.json").read_text())
     assert results and all(r["quick"] for r in results)
-    assert all(0.0 <= r["realized_violation_fraction"] <= 1.0 for r in results)
+    for r in results:
+        if r["variant"] == "timing":
+            assert r["eager_ms"] > 0
+        else:     # the audit of the realized field (of the latent field for a latent skill)
+            assert 0.0 <= r["latent_violation_fraction" if r["latent_dim"] else "realized_violation_fraction"] <= 1.0
 
 
 def test_local_pool_runs_tasks_in_processes():

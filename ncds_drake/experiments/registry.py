@@ -270,9 +270,12 @@ PAPER_LATENT = {"NCDS (paper)": ("0.98", "2.28", "1.18"), "Imitation flow (paper
 
 
 def _latent_tasks(seeds, quick):
-    return [Task(data, label, model, s, quick, latent_dim=d) for label, (d, model) in LATENT_MODELS.items()
-            for sets in LATENT_DATA.values() for data in sets for s in range(seeds)
-            if d or data == "panda-v"]   # ambient NCDS on LASA-4D/8D: see the accuracy experiment
+    # Ambient NCDS on LASA-4D/8D: see the accuracy experiment. A quick run takes one set per
+    # column and leaves out the metric model (its eager field makes rollouts slow).
+    models = {k: v for k, v in LATENT_MODELS.items() if not (quick and v[1])}
+    return [Task(data, label, model, s, quick, latent_dim=d) for label, (d, model) in models.items()
+            for sets in LATENT_DATA.values() for data in (sets[:1] if quick else sets) for s in range(seeds)
+            if d or data == "panda-v"]
 
 
 def _latent_report(results, out: Path, command: str) -> str:

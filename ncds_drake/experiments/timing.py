@@ -27,7 +27,7 @@ CASES = [(0, "lasa:Angle"), (0, "lasa8d"), (0, "lasa44"), (2, "pose"), (2, "pand
 
 def per_call_ms(fn, repeats: int) -> float:
     """Median milliseconds per call, after a warm-up."""
-    for _ in range(20):
+    for _ in range(min(20, repeats)):
         fn()
     times = []
     for _ in range(repeats):
@@ -58,6 +58,7 @@ def time_task(task, repeats: int = 300) -> dict:
     ds = load_dataset(task.data)
     x = ds.positions[0][len(ds.positions[0]) // 3]
     skill = initialised_latent_skill(ds, task.latent_dim) if task.latent_dim else initialised_skill(ds)
+    repeats = 10 if task.quick else repeats
     out = {**asdict(task), "dim": ds.dim, "eager_ms": per_call_ms(lambda: skill.velocity(x), repeats)}
     if task.latent_dim and not task.quick:
         start = time.perf_counter()
