@@ -49,10 +49,12 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_latent_sim.py
 
 # The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
-# and the latent pose (R³×SO(3)) and Panda V (joint space) skills, 2-D latent spaces.
+# and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
+# skills, 2-D latent spaces.
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
 	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/pose.skill
+	$(VENV)/bin/ncds-drake train --data reach --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/reach.skill
 	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/panda_v.skill
 
 clean:

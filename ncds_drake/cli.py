@@ -218,6 +218,7 @@ def cmd_datasets(_a) -> int:
     print("  pose[:P,O]        synthetic R³×SO(3): shape P for position (m), shape O on S³ for orientation;")
     print("                    state [p; Log R] in R⁶ (m, rad); default pose:Angle,Sine")
     print("  panda-v           Panda joint-space V drawings made with Drake's InverseKinematics (7-D, rad)")
+    print("  reach             the Panda's hand reaching down to a grasp pose from 6 starts (6-D pose, m and rad)")
     return 0
 
 
@@ -234,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="learn a skill from demonstrations")
     t.add_argument("--data", required=True, help="dataset: lasa:NAME, lasa:A,B[,...] (stacked), lasa4d, lasa8d, "
-                                                  "lasa44, pose[:P,O] or panda-v (see `ncds-drake datasets`)")
+                                                  "lasa44, pose[:P,O], panda-v or reach (see `ncds-drake datasets`)")
     t.add_argument("--latent-dim", type=int, default=0,
                    help="learn NCDS in a d-dimensional latent space of an injective-flow VAE (0: no VAE)")
     t.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills; early stopping)")
@@ -323,9 +324,33 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--quick", action="store_true", help="a minutes-long smoke run with tiny networks")
     x.set_defaults(func=cmd_experiment)
 
+    v = sub.add_parser("variance", help="fit a latent skill's decoder variance σ(z) for safety regions")
+    v.add_argument("skill")
+    v.add_argument("--out", help="write the skill here (default: update SKILL in place, atomically)")
+    v.add_argument("--centres", type=int, default=64, help="radial-basis centres along the demonstrations")
+    v.add_argument("--bandwidth", type=float, help="h in latent units (default 0.15 × the codes' box diagonal)")
+    v.set_defaults(func=cmd_variance)
+
     d = sub.add_parser("datasets", help="list the available datasets")
     d.set_defaults(func=cmd_datasets)
     return p
+
+
+def cmd_variance(a) -> int:
+    from ncds_drake.latent_skill import LatentSkill
+    from ncds_drake.riemann import fit_decoder_variance
+    from ncds_drake.skill import Skill
+    skill = Skill.load(a.skill)
+    if not isinstance(skill, LatentSkill):
+        raise NCDSError(f"{a.skill} is not a latent skill; a decoder variance only exists for latent skills "
+                        "(train with --latent-dim)")
+    skill.variance = fit_decoder_variance(skill, centres=a.centres, bandwidth=a.bandwidth)
+    out = a.out or a.skill
+    skill.save(out)
+    sd = ", ".join(f"{v:.3g}" for v in skill.variance.to_dict()["sigma_data"].tolist())
+    print(f"decoder variance: {len(skill.variance.centres)} centres, h = {skill.variance.bandwidth:.3g}, "
+          f"σ_d = [{sd}] → {out}")
+    return 0
 
 
 def main(argv=None) -> int:

@@ -41,6 +41,7 @@ class LatentSkill:
         self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
         self._compiled = None
         self.compile_error = None     # the compiled query's largest relative deviation, once compiled
+        self.variance = None          # riemann.DecoderVariance: σ(z) for the pullback metric (safety regions)
         if latent.dim != vae.latent_dim:
             raise NCDSError(f"the latent skill has D={latent.dim}, the VAE's latent dimension is {vae.latent_dim}")
 
@@ -182,7 +183,8 @@ class LatentSkill:
                 "vae_state": {k: v.detach().cpu().float() for k, v in self.vae.state_dict().items()},
                 "latent": self.latent.to_dict(), "dataset": _tensors(self.dataset.to_arrays()),
                 "metadata": self.metadata,
-                "transition": {"rate": self.transition_rate, "tolerance": self.manifold_tolerance}}
+                "transition": {"rate": self.transition_rate, "tolerance": self.manifold_tolerance},
+                **({"variance": self.variance.to_dict()} if self.variance is not None else {})}
 
     def save(self, path):
         from ncds_drake.files import atomic_write
@@ -194,7 +196,11 @@ class LatentSkill:
             vae = LatentVAE(VAEConfig(**d["vae_config"]))
             vae.load_state_dict(d["vae_state"])
             latent = Skill.from_dict(d["latent"], path)
-            return cls(vae, latent, Dataset.from_arrays(_arrays(d["dataset"])), d["metadata"], d["transition"])
+            skill = cls(vae, latent, Dataset.from_arrays(_arrays(d["dataset"])), d["metadata"], d["transition"])
+            if "variance" in d:
+                from ncds_drake.riemann import DecoderVariance
+                skill.variance = DecoderVariance.from_dict(d["variance"])
+            return skill
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise SkillFileError(path, f"latent skill file is incomplete or inconsistent: {exc}") from None
 

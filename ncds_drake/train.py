@@ -202,4 +202,7 @@ def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: NCDSConf
                 "latent_training_seconds": latent.metadata["training_seconds"],
                 "training_seconds": time.perf_counter() - started, "train_config": asdict(cfg),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    return LatentSkill(vae, latent, dataset, metadata, transition)
+    skill = LatentSkill(vae, latent, dataset, metadata, transition)
+    from ncds_drake.riemann import fit_decoder_variance
+    skill.variance = fit_decoder_variance(skill)      # σ(z) for safety regions (no training)
+    return skill

@@ -6,7 +6,9 @@
   44-D human-motion data, which is not available offline); each also takes ``:A,B,…``;
 - ``pose[:P,O]``: the paper's synthetic R³×SO(3) set (position shape P, orientation
   shape O; default Angle,Sine), state [p; Log R] in R⁶;
-- ``panda-v``: joint-space demonstrations of the Panda drawing a V (7-D, rad).
+- ``panda-v``: joint-space demonstrations of the Panda drawing a V (7-D, rad);
+- ``reach``: the Panda's tool centre point reaching down to a grasp pose, in the pose
+  state [p − c_W; Log(R R_homeᵀ)] of the ``full_pose`` scenario (6-D, m, rad).
 """
 
 from ncds_drake.data.dataset import Dataset
@@ -16,7 +18,7 @@ from ncds_drake.errors import NCDSError
 STACKS = {"lasa4d": ("Angle", "Sine"), "lasa8d": ("Angle", "Sine", "Line", "Sharpc")}
 SHAPES_PER_STACK = {"lasa4d": 2, "lasa8d": 4, "lasa44": 22}
 SPEC_HELP = ("'lasa:NAME', 'lasa:A,B,...', 'lasa4d[:A,B]', 'lasa8d[:A,B,C,D]', 'lasa44[:22 names]', "
-             "'pose[:POSITION,ORIENTATION]' or 'panda-v'")
+             "'pose[:POSITION,ORIENTATION]', 'panda-v' or 'reach'")
 
 
 def _names(rest: str) -> list[str]:
@@ -46,4 +48,7 @@ def load_dataset(spec: str, drop_first: int = 10) -> Dataset:
     if kind == "panda-v" and not rest:
         from ncds_drake.data.robot import load_panda_v
         return load_panda_v()
+    if kind == "reach" and not rest:
+        from ncds_drake.data.reach import load_reach
+        return load_reach()
     raise NCDSError(f"unknown dataset {spec!r}; expected {SPEC_HELP} (see `ncds-drake datasets`)")
