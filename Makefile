@@ -39,7 +39,9 @@ demo: $(STAMP)
 	  --html $(DEMO)/full_pose.html --json $(DEMO)/full_pose.json
 	$(VENV)/bin/ncds-drake simulate --skill models/skills/panda_v.skill --scenario joint_space \
 	  --html $(DEMO)/joint_space.html --json $(DEMO)/joint_space.json
-	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html for the replays)"
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/reach.skill --scenario safety_region \
+	  --html $(DEMO)/safety_region.html --json $(DEMO)/safety_region.json
+	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html, safety_region.html for the replays)"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_speed.py
@@ -47,15 +49,16 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_latent.py
 	$(PY) benchmarks/bench_latent_sim.py
+	$(PY) benchmarks/bench_safety.py
 
 # The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
 # and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
 # skills, 2-D latent spaces.
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
-	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/pose.skill
+	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/pose.skill
 	$(VENV)/bin/ncds-drake train --data reach --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/reach.skill
-	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --anchor pinned --max-time 240 --out models/skills/panda_v.skill
+	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/panda_v.skill
 
 clean:
 	rm -rf $(VENV) $(DEMO) build *.egg-info

@@ -164,9 +164,14 @@ def cmd_plot(a) -> int:
 
 
 def cmd_simulate(a) -> int:
+    import torch
+
     from ncds_drake.skill import Skill
     from ncds_drake.systems.simulate import simulate
 
+    # The Drake loop queries one state at a time: on 2 cores two torch threads made one
+    # modulated latent update 332 ms instead of 13.6 ms (safety_region, measured).
+    torch.set_num_threads(1)
     result = simulate(Skill.load(a.skill), a.scenario, a.duration, html=a.html, meshcat=a.meshcat)
     if "meshcat_url" in result:
         print(f"Meshcat: {result['meshcat_url']}")
@@ -307,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "6-D pose for full_pose, 7-D joint for joint_space")
     s.add_argument("--scenario", default="draw_lasa",
                    help="draw_lasa, push_recovery, obstacle (planar; or a scenario YAML file), "
-                        "full_pose or joint_space")
+                        "full_pose, joint_space or safety_region (6-D pose latent skill)")
     s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")

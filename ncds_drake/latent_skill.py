@@ -40,6 +40,7 @@ class LatentSkill:
         self.transition_rate = positive(transition["rate"], "transition rate k")
         self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
         self._compiled = None
+        self._latent_fast = None      # the metric model's latent field for queries (MetricField.inference)
         self.compile_error = None     # the compiled query's largest relative deviation, once compiled
         self.variance = None          # riemann.DecoderVariance: σ(z) for the pullback metric (safety regions)
         if latent.dim != vae.latent_dim:
@@ -72,7 +73,14 @@ class LatentSkill:
         d = self.latent_dim
         z, z_e = u[:, :d], u[:, d:]
         s = self.gate(z_e.norm(dim=-1, keepdim=True))
-        return torch.cat([s * self.latent.field(z), -self.transition_rate * z_e], dim=-1)
+        return torch.cat([s * self.latent_field(z), -self.transition_rate * z_e], dim=-1)
+
+    def latent_field(self, z: torch.Tensor) -> torch.Tensor:
+        """f(z) (B, d); once ``compile()`` ran and grad is off, a metric model's field goes
+        through ``MetricField.inference`` (ψ(x*) cached, one batched reverse pass)."""
+        if self._latent_fast is not None and not torch.is_grad_enabled():
+            return self._latent_fast(z.contiguous())
+        return self.latent.field(z)
 
     def _push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
         return torch.func.jvp(self.vae.chart, (u,), (u_dot,))[1]
@@ -93,28 +101,36 @@ class LatentSkill:
 
     def compile(self, tolerance: float = 1e-3) -> "LatentSkill":
         """Compile the chart's two passes, u = Φ⁻¹(x) and the JVP of Φ, with ``torch.compile``
-        (tens of seconds once, cached on disk by torch; the latent field stays eager). The
-        compiled query is checked against the eager one on the demonstrations and refused
-        if any velocity differs by more than ``tolerance`` (relative; float32 round-off alone
-        puts eager queries of the bundled skills up to 1.7e-4 from float64, and compiling
-        the whole query, latent field included, was 7–45% off: torch.compile mishandles
-        the autograd passes inside the metric model's field, so those stay eager). Used by the Drake
+        (tens of seconds once, cached on disk by torch); the latent field stays eager (for
+        the certified ``metric`` model through ``MetricField.inference``: compiling its
+        autograd passes was 7–45% off, and its forward mode is slower). The compiled query
+        is checked against the eager one on the demonstrations and refused if any velocity
+        differs by more than ``tolerance`` (relative; float32 round-off alone puts eager
+        queries of the bundled skills up to 1.7e-4 from float64). Used by the Drake
         scenarios and the timing benchmark; without a C++ compiler it fails clearly."""
+        from ncds_drake.metric import MetricField
         x = torch.as_tensor(np.concatenate([p[::25] for p in self.dataset.positions]), dtype=self.dtype)
+        self._compiled, self._latent_fast = None, None
         with torch.no_grad():
             reference = self._push_forward(self.vae.chart_inverse(x), self.chart_velocity(self.vae.chart_inverse(x)))
         try:
             self._compiled = (torch.compile(self.vae.chart_inverse, dynamic=False),
                               torch.compile(self._push_forward, dynamic=False))
+            model = self.latent.model
+            if isinstance(model, MetricField):
+                with torch.no_grad():
+                    y_star = model.flow(model.target[None])
+                centre, scale = self.latent._center, self.latent._scale
+                self._latent_fast = lambda z: scale * model.inference((z - centre) / scale, y_star)
             with torch.no_grad():
                 fast = torch.cat([self.query(row[None])[0] for row in x])
         except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
-            self._compiled = None
+            self._compiled, self._latent_fast = None, None
             raise NCDSError(f"torch.compile failed for this latent skill ({type(exc).__name__}: {exc}); "
                             "run without compiling") from None
         error = float(((fast - reference).norm(dim=-1) / reference.norm(dim=-1).clamp_min(1e-12)).max())
         if not error <= tolerance:
-            self._compiled = None
+            self._compiled, self._latent_fast = None, None
             raise NCDSError(f"the compiled query differs from the eager one by {error:.2e} (relative, "
                             f"tolerance {tolerance:g}); run without compiling")
         self.compile_error = error

@@ -78,6 +78,9 @@ class AmbientMetric:
         self.dim = int(dim)
         self.position_start = int(position_start)
         self.obstacles = tuple(obstacles)
+        for o in self.obstacles:
+            if not isinstance(o, GaussianObstacle):
+                raise NCDSError(f"obstacles must be GaussianObstacle(center, radius, weight), got {type(o).__name__}")
         sizes = {len(o.center) for o in self.obstacles}
         if len(sizes) > 1:
             raise NCDSError(f"all obstacles need centres of one size, got sizes {sorted(sizes)}")

@@ -116,9 +116,9 @@ class SafetyField:
         self.alphas = [self.analytic_alpha(o) for o in obstacles] if alphas is None \
             else [positive(a, "alpha") for a in alphas]
         self._check_obstacles(self.obstacles)
-        self._single = [self.metric.ambient.with_obstacles([o]) for o in self.obstacles]
         self.guide = None
-        self._decoder_jacobian = None        # torch.compile'd μ, J_μ once compile() is called
+        self._fast = None                    # the torch.compile'd S and ∇S, once compile() is called
+        self.compile_error = None
         self._A_inv = torch.linalg.inv(self._mean_pullback())
 
     def analytic_alpha(self, o: GaussianObstacle) -> float:
@@ -155,15 +155,25 @@ class SafetyField:
         moved = [o.moved(c) for o, c in zip(self.obstacles, centres)]
         self._check_obstacles(moved)
         self.metric = self.metric.with_obstacles(moved)
-        self._single = [self.metric.ambient.with_obstacles([o]) for o in moved]
 
-    # The volume shares and the scaled distance, for a batch of latent points (B, d).
-    def _shares(self, z: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    # The volume shares and the scaled distance, for a batch of latent points (B, d). The
+    # obstacles enter as tensors (``_parameters``), so moving one never recompiles.
+    def _parameters(self) -> tuple[torch.Tensor, ...]:
+        """(centres (K, P), radii (K,), weights (K,), α = [α_D, α_1 … α_K]), float64."""
+        if len(self.alphas) != len(self.obstacles):
+            raise NCDSError(f"{len(self.alphas)} α values for {len(self.obstacles)} obstacles")
+        o = self.obstacles
+        return (torch.tensor([ob.center for ob in o], dtype=torch.float64).reshape(len(o), -1),
+                torch.tensor([ob.radius for ob in o], dtype=torch.float64),
+                torch.tensor([ob.weight for ob in o], dtype=torch.float64),
+                torch.tensor([self.alpha_data] + list(self.alphas), dtype=torch.float64))
+
+    def _shares(self, z: torch.Tensor, x: torch.Tensor, centres, radii, weights) -> torch.Tensor:
         """(B, 1 + K): [V₀/V_μ − 1, c_1^{d/2} − 1, …, c_K^{d/2} − 1] at z, with x = μ(z), float64.
 
         Data: J_σ = σ gᵀ is rank one (``DecoderVariance.grad_log_sigma``), so
         V₀/V_μ = √(1 + ‖σ‖² gᵀ A⁻¹ g) with A = J_μᵀ J_μ; we freeze A at its mean Ā over the
-        demonstrations' codes, so S needs no second derivative of the flow.
+        demonstrations' codes, so ∇S needs no second derivative of the flow.
         Obstacles: c_k = 1 + w_k exp(−‖x_P − o_k‖²/2r_k²). On the position block of M(z)
         obstacle k multiplies both terms by c_k, so there V_k/V₀ = c_k^{d/2} exactly (tested
         against the determinants): a function of the decoded distance alone."""
@@ -171,51 +181,64 @@ class SafetyField:
         z = z.double()
         sigma, g = var(z), var.grad_log_sigma(z)
         q = (sigma ** 2).sum(-1) * torch.einsum("bi,ij,bj->b", g, self._A_inv, g)
-        shares = [torch.sqrt(1.0 + q) - 1.0]
-        half_d = 0.5 * z.shape[-1]
-        for single in self._single:
-            shares.append(single.factor(x) ** half_d - 1.0)
-        return torch.stack(shares, dim=-1)
+        start = self.metric.ambient.position_start
+        p = x[:, start:start + centres.shape[-1]]
+        c = 1.0 + weights * torch.exp(-((p[:, None, :] - centres) ** 2).sum(-1) / (2 * radii ** 2))
+        return torch.cat([(torch.sqrt(1.0 + q) - 1.0)[:, None], c ** (0.5 * z.shape[-1]) - 1.0], dim=-1)
 
-    def _fields(self, shares: torch.Tensor) -> torch.Tensor:
+    @staticmethod
+    def _fields(shares: torch.Tensor, alphas: torch.Tensor) -> torch.Tensor:
         """[S_D, S_1 … S_K] = α / share (FAR where a share underflows)."""
-        alphas = self._alpha_tensor.to(shares.dtype)
         safe = shares > alphas / FAR
         return torch.where(safe, alphas / torch.where(safe, shares, torch.ones_like(shares)),
                            torch.full_like(shares, FAR))
 
-    def _guards(self, z: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """(B, 2): [S_D, S_O] given x = μ(z); S_O is the soft minimum over the obstacles."""
-        fields = self._fields(self._shares(z, x))
+    def _guards(self, z: torch.Tensor, centres, radii, weights, alphas) -> torch.Tensor:
+        """(B, 2): [S_D, S_O] at z (float32, B × d); S_O is the soft minimum over the obstacles."""
+        x = self.skill.vae.decode(z).double()
+        fields = self._fields(self._shares(z, x, centres, radii, weights), alphas)
         if fields.shape[-1] == 1:
             return torch.cat([fields, torch.full_like(fields, FAR)], dim=-1)
         tau = self.config.smoothing
         S_O = -tau * torch.logsumexp(-fields[:, 1:] / tau, dim=-1, keepdim=True)
         return torch.cat([fields[:, :1], S_O], dim=-1)
 
-    def _require_calibrated(self):
-        if len(self.alphas) != len(self.obstacles):
-            raise NCDSError(f"{len(self.alphas)} α values for {len(self.obstacles)} obstacles")
-        self._alpha_tensor = torch.tensor([self.alpha_data] + list(self.alphas), dtype=torch.float64)
+    def _distance_and_gradient(self, z, centres, radii, weights, alphas):
+        """(S (B, 2), ∇S (B, 2, d)): d forward-mode JVPs of S(z), one per latent axis (the
+        rows are independent, so one tangent e_i serves the batch): exact autograd of the
+        realized field, first derivatives of the flow only."""
+        columns = []
+        for i in range(z.shape[-1]):
+            e = torch.zeros_like(z)
+            e[:, i] = 1.0
+            S, col = torch.func.jvp(lambda zz: self._guards(zz, centres, radii, weights, alphas), (z,), (e,))
+            columns.append(col)
+        return S, torch.stack(columns, dim=-1)
 
     def guards(self, z: torch.Tensor) -> torch.Tensor:
         """(B, 2): the data field S_D and the obstacles' field S_O at latent points (B, d)."""
-        self._require_calibrated()
-        return self._guards(z, self._decode(z))
+        return self._guards(z.to(self.skill.dtype), *self._parameters())
 
     def scaled_distance(self, z: torch.Tensor) -> torch.Tensor:
         """S(z) = min(S_D, S_O) (B,): below ρ is unsafe (for maps and counts)."""
         return self.guards(z).min(dim=-1).values
 
+    def shares(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, 1 + K): each cause's volume share, before α (Fig. obstacle_definition, panel 3)."""
+        z = z.to(self.skill.dtype)
+        return self._shares(z, self._decode(z), *self._parameters()[:3])
+
     def fields(self, z: torch.Tensor) -> torch.Tensor:
         """(B, 1 + K): S_D and each S_k separately (for maps and calibration)."""
-        self._require_calibrated()
-        return self._fields(self._shares(z, self._decode(z)))
+        centres, radii, weights, alphas = self._parameters()
+        z = z.to(self.skill.dtype)
+        return self._fields(self._shares(z, self._decode(z), centres, radii, weights), alphas)
 
     def distance_and_gradient(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """([S_D, S_O] (B, 2), their gradients (B, 2, d)), by autograd (module docstring)."""
-        self._require_calibrated()
-        return self._distance_and_gradient(z)
+        """([S_D, S_O] (B, 2), their gradients (B, 2, d)), by forward-mode autograd."""
+        z = z.to(self.skill.dtype).contiguous()
+        fn = self._fast if (self._fast is not None and not torch.is_grad_enabled()) else self._distance_and_gradient
+        return fn(z, *self._parameters())
 
     def _mean_pullback(self) -> torch.Tensor:
         """Ā: the mean of J_μᵀ J_μ over every 10th demonstration code (float64)."""
@@ -227,17 +250,6 @@ class SafetyField:
 
     def _decode(self, z: torch.Tensor) -> torch.Tensor:
         return self.skill.vae.decode(z.to(self.skill.dtype)).double()
-
-    def _distance_and_gradient(self, z):
-        """∇S = ∂S/∂z + J_μᵀ ∂S/∂x: reverse-mode autograd on the small part (RBF variance,
-        Gaussians), and J_μ by d forward-mode JVPs of the decoder (``compile`` compiles those)."""
-        decoder_jacobian = self._decoder_jacobian or self.metric.decoder_jacobian
-        x, J = decoder_jacobian(z.to(self.skill.dtype))
-        x, J = x.double(), J.double()
-        gz, gx = torch.func.jacrev(lambda zz, xx: self._guards(zz, xx).sum(0), argnums=(0, 1))(z.double(), x)
-        S = self._guards(z, x)
-        grad = gz + torch.einsum("bjd,kbj->kbd", J, gx)
-        return S, grad.transpose(0, 1)
 
     # The modulation: G_M = G_O G_D, the obstacles' guard acting last.
     def _factor(self, S: torch.Tensor, grad: torch.Tensor, v: torch.Tensor):
@@ -270,25 +282,36 @@ class SafetyField:
             active = 1.0 - xi(S[:, 1], self.config, 0.0, 1.0)     # 1 at ρ, exactly 0 from ν on
             beta = torch.where(speed > 0, active * torch.exp(-ratio ** 2 / (2 * self.config.beta_width ** 2)),
                                torch.zeros_like(speed))
-            g = speed[:, None] * self._tangent(z, n_O)
+            g = speed[:, None] * self._tangent(z, n_O, v)
             out = out + beta[:, None] * torch.einsum("bij,bj->bi", G_O, g)
         return out, S
 
-    def _tangent(self, z: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-        """t ⊥ n of unit length, towards the guide's next node (or any tangent if no guide)."""
-        if self.guide is not None:
-            a = self.guide.direction(z)
-        else:
-            a = torch.zeros_like(n)
-            a[:, 0] = 1.0
+    def _tangent(self, z: torch.Tensor, n: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """t ⊥ n of unit length: towards the guide's next node when a guide is set (``plan``),
+        else along v's own tangential part (keep sliding the way the flow already goes);
+        where that part vanishes (v ∥ n, the concave pocket's stall), along the basis axis
+        least aligned with n."""
+        a = self.guide.direction(z) if self.guide is not None else v
         t = a - (a * n).sum(-1, keepdim=True) * n
         norm = t.norm(dim=-1, keepdim=True)
-        if torch.any(norm < 1e-9):            # a is along n: take the first basis vector not along n
-            basis = torch.eye(n.shape[-1], dtype=n.dtype)[(n.abs().argmin(dim=-1))]
+        small = norm < 1e-6 * a.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        if torch.any(small):
+            basis = torch.eye(n.shape[-1], dtype=n.dtype)[n.abs().argmin(dim=-1)]
             alt = basis - (basis * n).sum(-1, keepdim=True) * n
-            t = torch.where(norm < 1e-9, alt, t)
+            t = torch.where(small, alt, t)
             norm = t.norm(dim=-1, keepdim=True)
         return t / norm
+
+    def plan(self, x0, points: int = 24, iterations: int = 300) -> Guide:
+        """Choose the tangential side from x0: the discretised geodesic from m(x0) to m(x*)
+        under the pullback metric M(z) with the obstacles (``riemann.geodesic``), kept as
+        ``self.guide`` and returned."""
+        x0, _ = as_states(x0, self.skill.dim, "start")
+        self.check_start(x0)
+        z0, z1 = self.skill.encode(x0[0]), self.skill.encode(self.skill.target)
+        path = geodesic(self.metric.energy, z0, z1, points=points, iterations=iterations)
+        self.guide = Guide(path)
+        return self.guide
 
     # The modulated latent skill, in the chart u = [z, z_e] (latent_skill.py).
     def chart_velocity(self, u: torch.Tensor) -> torch.Tensor:
@@ -296,7 +319,7 @@ class SafetyField:
         d = sk.latent_dim
         z, z_e = u[:, :d], u[:, d:]
         gate = sk.gate(z_e.norm(dim=-1, keepdim=True))
-        f_hat, _ = self.modulate(z, sk.latent.field(z))
+        f_hat, _ = self.modulate(z, sk.latent_field(z))
         return torch.cat([gate * f_hat, -sk.transition_rate * z_e], dim=-1)
 
     def query(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -306,9 +329,9 @@ class SafetyField:
             else (sk.vae.chart_inverse, sk._push_forward)
         u = inverse(x)
         d = sk.latent_dim
-        z, z_e = u[:, :d], u[:, d:]
+        z, z_e = u[:, :d].contiguous(), u[:, d:]
         gate = sk.gate(z_e.norm(dim=-1, keepdim=True))
-        f_hat, S = self.modulate(z, sk.latent.field(z))
+        f_hat, S = self.modulate(z, sk.latent_field(z))
         u_dot = torch.cat([gate * f_hat, -sk.transition_rate * z_e], dim=-1)
         return push(u, u_dot), u, S
 
@@ -341,7 +364,7 @@ class SafetyField:
             zc, zb = self._boundary_points(o, rays, reach)
             with torch.no_grad():
                 zt = torch.as_tensor(zb, dtype=torch.float32)
-                share = self._shares(zt, self._decode(zt))[:, 1 + k].numpy()
+                share = self._shares(zt, self._decode(zt), *self._parameters()[:3])[:, 1 + k].numpy()
             if not np.any(np.isfinite(share)):
                 raise NCDSError(f"obstacle {k}: no latent ray from its code crosses its boundary within {reach} "
                                 "latent units; is it much larger than the demonstrated region?")
@@ -419,26 +442,26 @@ class SafetyField:
 
     # Speed and files.
     def compile(self, tolerance: float = 1e-3) -> "SafetyField":
-        """Compile the decoder's μ and J_μ (the flow part of S and ∇S) with torch.compile,
-        checked against eager on the demonstrations (relative ``tolerance`` on ∇S)."""
-        self._require_calibrated()
+        """Compile S and ∇S (decoder JVPs included) with torch.compile, once per number of
+        obstacles (their positions are inputs: moving them never recompiles), and check the
+        compiled ∇S against eager on the demonstrations (relative ``tolerance``)."""
         z = torch.as_tensor(self.skill.encode(np.concatenate([p[::40] for p in self.skill.dataset.positions])),
                             dtype=self.skill.dtype)
+        params = self._parameters()
         with torch.no_grad():
-            S0, g0 = self._distance_and_gradient(z)
+            S0, g0 = self._distance_and_gradient(z, *params)
             try:
-                self._decoder_jacobian = torch.compile(self.metric.decoder_jacobian, dynamic=False)
-                S1, g1 = (torch.cat(t) for t in zip(*[self._distance_and_gradient(row[None]) for row in z]))
+                fast = torch.compile(self._distance_and_gradient, dynamic=False)
+                S1, g1 = (torch.cat(t) for t in zip(*[fast(row[None].contiguous(), *params) for row in z]))
             except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
-                self._decoder_jacobian = None
                 raise NCDSError(f"torch.compile failed for the safety field ({type(exc).__name__}: {exc}); "
                                 "run without compiling") from None
-        err = float(((g1 - g0).norm(dim=-1) / g0.norm(dim=-1).clamp_min(1e-12)).max())
+        scale = g0.norm(dim=-1).clamp_min(1e-6 * float(g0.norm(dim=-1).max()))
+        err = float(((g1 - g0).norm(dim=-1) / scale).max())
         if not err <= tolerance:
-            self._decoder_jacobian = None
             raise NCDSError(f"the compiled safety gradient differs from eager by {err:.2e} (tolerance "
                             f"{tolerance:g}); run without compiling")
-        self.compile_error = err
+        self._fast, self.compile_error = fast, err
         return self
 
     def to_dict(self) -> dict:

@@ -46,19 +46,23 @@ def run(station: Station, duration: float | None = None, html=None) -> dict:
     return result
 
 
-ROBOT_SCENARIOS = ("full_pose", "joint_space")
+ROBOT_SCENARIOS = ("full_pose", "joint_space", "safety_region")
 # A latent skill's query (encode, latent field, decoded JVP) takes several milliseconds even
 # compiled (the metric model's chart Jacobian stays eager), so the robot scenarios hold it
 # longer than a plain skill's 200 Hz. Measured (benchmarks/bench_latent_sim.py, bundled
 # skills): full_pose runs at real-time factor 0.69 at 50 Hz and 1.12 at 25 Hz; joint_space
 # at 25 Hz ends 178 mm off its target (the hold destabilises the return to the manifold),
 # at 50 Hz within 2.1 mm at real-time factor 1.17.
-LATENT_FIELD_RATE = {"full_pose": 25.0, "joint_space": 50.0}
+# safety_region holds the modulated latent skill at 100 Hz (systems/safety_region.py); it is
+# latent by definition (a plain skill is refused).
+LATENT_FIELD_RATE = {"full_pose": 25.0, "joint_space": 50.0, "safety_region": 100.0}
 
 
 def run_robot_scenario(skill, name: str, duration=None, html=None, meshcat=None, compile=None) -> dict:
-    """``full_pose`` (a 6-D pose skill, position and orientation tracked) or ``joint_space`` (a
-    7-D joint skill). A latent skill is compiled with ``torch.compile`` unless ``compile=False``."""
+    """``full_pose`` (a 6-D pose skill, position and orientation tracked), ``joint_space`` (a
+    7-D joint skill) or ``safety_region`` (a 6-D pose latent skill in its Riemannian safety
+    region, an obstacle on the demos' path). A latent skill is compiled with ``torch.compile``
+    unless ``compile=False``."""
     from ncds_drake.latent_skill import LatentSkill
     from ncds_drake.systems.joint_station import build_joint_station, run_joint
     from ncds_drake.systems.pose import build_pose_station, run_pose
@@ -68,6 +72,10 @@ def run_robot_scenario(skill, name: str, duration=None, html=None, meshcat=None,
     rate = LATENT_FIELD_RATE[name] if latent else 200.0
     if name == "full_pose":
         return run_pose(build_pose_station(skill, duration, rate, meshcat=meshcat, compile=compile), html=html)
+    if name == "safety_region":
+        from ncds_drake.systems.safety_region import build_safety_region, run_safety_region
+        return run_safety_region(build_safety_region(skill, duration, rate, meshcat=meshcat, compile=compile),
+                                 html=html)
     return run_joint(build_joint_station(skill, duration, rate, meshcat=meshcat, compile=compile), html=html)
 
 

@@ -69,7 +69,7 @@ def test_obstacle_share_is_the_position_block_determinant_ratio(skill, obstacle,
         c = AmbientMetric(6, [obstacle]).factor(out[:, :6].double())
         base = J[:, rows].transpose(1, 2) @ J[:, rows]
         ratio = torch.sqrt(torch.linalg.det(c[:, None, None] * base) / torch.linalg.det(base))
-        shares = field._shares(z, field._decode(z))[:, 1]
+        shares = field._shares(z, field._decode(z), *field._parameters()[:3])[:, 1]
     np.testing.assert_allclose(ratio.numpy() - 1.0, shares.numpy(), rtol=1e-5, atol=1e-9)
 
 
