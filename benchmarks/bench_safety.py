@@ -271,7 +271,7 @@ def summary(o: dict) -> dict:
 
 
 def diagnose(field, off_field, code: np.ndarray, entered: bool) -> dict:
-    """Why a tangential-on rollout failed, at its latent ``code`` (the deepest sample of an
+    """Why a tangential-on rollout failed, at its latent ``code`` (the first sample inside of an
     entry, the end of a stuck one): S_O, the two smallest per-sphere fields (a crease between
     two spheres when close), the flow's tangential share |f_τ|/|f| (≈ 0: the stagnation point
     where f ∥ −n), and β = (1 − λ_n) exp(−(‖G_O f‖/‖f‖)²/2w_β²) (β ≈ |f_τ|/|f| with t against
@@ -502,7 +502,7 @@ def report_body(r: dict, scenes: dict, a, out: Path) -> str:
              f"{item['beta']:.3f}", item["cause"]]
             for q in r["runs"] if q["mode"] != "off" for item in q["failures"]]
     if rows:
-        lines += ["Every failure with the tangential field on, diagnosed at its deepest sample (entries) or its end "
+        lines += ["Every failure with the tangential field on, diagnosed at its first sample inside (entries) or its end "
                   "(stuck/slow): S_O and the two smallest per-sphere fields there (close: a crease between two "
                   "spheres, where t flips across the soft minimum and the sliding state creeps along the crease "
                   "into the union), the flow's tangential share |f_τ|/|f| (≈ 0: stagnation, f ∥ −n) and β "
@@ -699,7 +699,7 @@ def main():
         row["failures"] = []
         for b in bad:
             clear = np.min([ob.distance(paths[b, :, :3]) for ob in scenes[name]], axis=0)
-            code = skill.encode(paths[b, int(clear.argmin()) if o["entered"][b] else -1])
+            code = skill.encode(paths[b, int(np.argmax(clear < 0)) if o["entered"][b] else -1])
             item = {"start": x[keep[name]][b].tolist(), "code": z_start[keep[name]][b].tolist(), "kind": str(kk[b]),
                     "entered": bool(o["entered"][b]), "stuck": bool(o["stuck"][b]),
                     "clearance_mm": 1e3 * float(o["clearance"][b]), "final_mm": 1e3 * float(o["final_distance"][b]),

@@ -179,14 +179,15 @@ class LatentSkill:
         return {"manifold_distance": r, "tolerance": self.manifold_tolerance,
                 "rate": self.transition_rate, "seconds": seconds, "off_manifold": r > self.manifold_tolerance}
 
-    def rollout(self, x0, steps: int, dt=None, method: str = "rk4") -> np.ndarray:
+    def rollout(self, x0, steps: int, dt=None, method: str = "rk4", chart_velocity=None) -> np.ndarray:
         """Integral curves from x0: integrated in the chart (exactly the ambient ODE mapped by
-        the diffeomorphism Φ) and decoded; (steps + 1, D) or (B, steps + 1, D)."""
+        the diffeomorphism Φ) and decoded; (steps + 1, D) or (B, steps + 1, D).
+        ``chart_velocity`` replaces u̇ (e.g. the safety field's modulated one)."""
         xt, single = self._batch(x0, "x0")
         steps = positive_int(steps, "steps")
         dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)
         with torch.no_grad():
-            u = rollout(self.chart_velocity, self.vae.chart_inverse(xt), steps, dt, method)
+            u = rollout(chart_velocity or self.chart_velocity, self.vae.chart_inverse(xt), steps, dt, method)
             path = self.vae.chart(u.reshape(-1, self.dim)).reshape(u.shape).numpy().astype(np.float64)
         if not np.all(np.isfinite(path)):
             raise NCDSError(f"the rollout left the finite range (dt={dt} may be too large for {method})")

@@ -38,14 +38,14 @@ t is chosen by a geodesic to the target under M(z) (``Guide``): t is the tangent
 of the direction to the geodesic's next node.
 """
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.riemann import AmbientMetric, DecoderVariance, GaussianObstacle, PullbackMetric, geodesic
-from ncds_drake.validate import as_states, positive, positive_int
+from ncds_drake.validate import as_states, positive
 
 FAR = 1e6      # S of a cause whose volume share underflows (float64): far outside every band
 
@@ -336,21 +336,10 @@ class SafetyField:
         return push(u, u_dot), u, S
 
     def rollout(self, x0, steps: int, dt=None, method: str = "rk4") -> np.ndarray:
-        """Modulated integral curves from x0 (integrated in the chart, decoded): (B, steps + 1, D)."""
-        from ncds_drake.integrate import rollout
-        from ncds_drake.skill import rollout_step
-        sk = self.skill
-        x, single = as_states(x0, sk.dim, "x0")
-        self.check_start(x)
-        steps = positive_int(steps, "steps")
-        xt = torch.from_numpy(x).to(sk.dtype)
-        dt = rollout_step(dt, len(xt), method, sk.dataset.dt, sk.dtype)
-        with torch.no_grad():
-            u = rollout(self.chart_velocity, sk.vae.chart_inverse(xt), steps, dt, method)
-            path = sk.vae.chart(u.reshape(-1, sk.dim)).reshape(u.shape).numpy().astype(np.float64)
-        if not np.all(np.isfinite(path)):
-            raise NCDSError(f"the modulated rollout left the finite range (dt={dt} may be too large)")
-        return path[0] if single else path
+        """Modulated integral curves from x0 (integrated in the chart, decoded): (steps + 1, D)
+        or (B, steps + 1, D); a start inside an obstacle is refused."""
+        self.check_start(x0)
+        return self.skill.rollout(x0, steps, dt, method, chart_velocity=self.chart_velocity)
 
     # Calibration of α_k (appendix alpha).
     def calibrate(self, rays: int = 16, reach: float = 3.0) -> dict:

@@ -24,6 +24,7 @@ import torch  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
 from ncds_drake.errors import NCDSError  # noqa: E402
+from ncds_drake.plots import _save  # noqa: E402
 from ncds_drake.validate import positive, positive_int  # noqa: E402
 
 
@@ -139,13 +140,6 @@ def _log_norm(data, floor: float, ceiling: float) -> LogNorm:
     return LogNorm(vmin=max(float(d.min()), floor), vmax=max(float(d.max()), floor * 10))
 
 
-def _save(fig, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 # Fig. obstacle_definition.

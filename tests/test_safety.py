@@ -9,8 +9,7 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.riemann import (AmbientMetric, DecoderVariance, GaussianObstacle, PullbackMetric,
-                                fit_decoder_variance, geodesic)
+from ncds_drake.riemann import AmbientMetric, GaussianObstacle, PullbackMetric, geodesic
 from ncds_drake.safety import SafetyConfig, SafetyField, xi
 from ncds_drake.skill import Skill
 
