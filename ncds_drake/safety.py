@@ -36,6 +36,13 @@ outside the data region may move in, never further out.
 rises as the modulation stalls the flow (and is exactly 0 where S_O ≥ ν), and g = ‖f‖ t is tangent to the level of S (t ⊥ n). The side
 t is chosen by a geodesic to the target under M(z) (``Guide``): t is the tangent-plane part
 of the direction to the geodesic's next node.
+
+Measured (``benchmarks/bench_safety.py``, reach skill, 100 starts): the tangential field
+frees some stalled starts but lets others into a concave union of spheres (7 entries of 97
+without a guide, 1 with per-start geodesic guides, 12–13 mm deep along the crease where two
+spheres meet), and β balances the flow's own sliding at ‖f_τ‖/‖f‖ ≈ 0.18 when the guide's side
+opposes it. Without it there were no entries. It is therefore opt-in
+(``SafetyConfig(tangential=True)``).
 """
 
 from dataclasses import asdict, dataclass
@@ -60,7 +67,7 @@ class SafetyConfig:
     exact: bool = True          # λ_n(ρ) = 0 and λ_n(ν) = 1 exactly (see module docstring)
     smoothing: float = 0.05     # τ of the soft minimum, in units of S
     data_level: float = 2.0     # the data region's edge: V₀/V_μ = data_level
-    tangential: bool = True     # add β G_M g (concave obstacles)
+    tangential: bool = False    # add β G_O g (concave obstacles); off by default: see module docstring
     beta_width: float = 0.2     # w_β of β
 
     def __post_init__(self):
