@@ -186,6 +186,30 @@ def _add_pose_visualization(builder, scene_graph, meshcat, skill, pose_map: Pose
     meshcat.SetCameraPose(centre + np.array([0.6, -0.8, 0.4]), centre)
 
 
+def wire_pose_loop(builder, plant, field_system, target, pose_map: PoseMap, q0, gains=None) -> dict:
+    """PoseState → ``field_system`` (its ``state`` → ``velocity``) → PoseCommand →
+    CartesianImpedanceController → plant, added to ``builder``; returns the loggers
+    (position, state, saturated, and the manifold distance of a latent field system)."""
+    state = builder.AddNamedSystem("pose_state", PoseState(plant, pose_map))
+    cmd = builder.AddNamedSystem("pose_command", PoseCommand(target, pose_map))
+    ctrl = builder.AddNamedSystem("controller", CartesianImpedanceController(plant, TCP, gains or POSE_GAINS,
+                                                                             q_nominal=q0))
+    plant_state = plant.get_state_output_port()
+    builder.Connect(plant_state, state.get_input_port())
+    builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
+    builder.Connect(state.GetOutputPort("state"), field_system.GetInputPort("state"))
+    builder.Connect(state.GetOutputPort("state"), cmd.GetInputPort("state"))
+    builder.Connect(field_system.GetOutputPort("velocity"), cmd.GetInputPort("velocity"))
+    builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))
+    builder.Connect(cmd.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
+    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port())
+    loggers = {"position": LogVectorOutput(state.GetOutputPort("position"), builder, 0.01),
+               "state": LogVectorOutput(state.GetOutputPort("state"), builder, 0.01),
+               "saturated": LogVectorOutput(ctrl.GetOutputPort("saturated"), builder, 0.01)}
+    log_manifold_distance(builder, field_system, loggers)
+    return loggers
+
+
 def build_pose_station(skill, duration: float = 10.0, field_rate: float = 200.0, start_demo: int = 0,
                        meshcat=None, centre_W=POSE_CENTRE, gains: ImpedanceGains | None = None,
                        time_step: float = 1e-3, compile: bool = False) -> PoseStation:
@@ -210,24 +234,8 @@ def build_pose_station(skill, duration: float = 10.0, field_rate: float = 200.0,
     plant, scene_graph = add_panda_on_table(builder, time_step)
     q0 = solve_start(plant, pose_map.to_transform(x_start))
 
-    state = builder.AddNamedSystem("pose_state", PoseState(plant, pose_map))
     fieldsys = builder.AddNamedSystem("velocity_field", skill_field_system(skill, field_rate, compile))
-    cmd = builder.AddNamedSystem("pose_command", PoseCommand(skill.target, pose_map))
-    ctrl = builder.AddNamedSystem("controller", CartesianImpedanceController(plant, TCP, gains or POSE_GAINS,
-                                                                             q_nominal=q0))
-    plant_state = plant.get_state_output_port()
-    builder.Connect(plant_state, state.get_input_port())
-    builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
-    builder.Connect(state.GetOutputPort("state"), fieldsys.GetInputPort("state"))
-    builder.Connect(state.GetOutputPort("state"), cmd.GetInputPort("state"))
-    builder.Connect(fieldsys.GetOutputPort("velocity"), cmd.GetInputPort("velocity"))
-    builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))
-    builder.Connect(cmd.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
-    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port())
-    loggers = {"position": LogVectorOutput(state.GetOutputPort("position"), builder, 0.01),
-               "state": LogVectorOutput(state.GetOutputPort("state"), builder, 0.01),
-               "saturated": LogVectorOutput(ctrl.GetOutputPort("saturated"), builder, 0.01)}
-    log_manifold_distance(builder, fieldsys, loggers)
+    loggers = wire_pose_loop(builder, plant, fieldsys, skill.target, pose_map, q0, gains)
     if meshcat is not None:
         _add_pose_visualization(builder, scene_graph, meshcat, skill, pose_map)
     diagram = builder.Build()

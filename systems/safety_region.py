@@ -39,11 +39,11 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.metrics import enlarge, paper_dtwd
 from ncds_drake.riemann import GaussianObstacle, fit_decoder_variance
 from ncds_drake.safety import SafetyConfig, SafetyField
-from ncds_drake.systems.controller import CartesianImpedanceController, ImpedanceGains
-from ncds_drake.systems.latent_system import log_manifold_distance, manifold_report
+from ncds_drake.systems.controller import ImpedanceGains
+from ncds_drake.systems.latent_system import manifold_report
 from ncds_drake.systems.panda import add_panda_on_table
-from ncds_drake.systems.pose import (POSE_CENTRE, POSE_GAINS, R_HOME, PoseCommand, PoseMap, PoseState,
-                                     _add_pose_visualization, check_pose_skill)
+from ncds_drake.systems.pose import (POSE_CENTRE, R_HOME, PoseMap, _add_pose_visualization, check_pose_skill,
+                                     wire_pose_loop)
 from ncds_drake.systems.run_loop import advance, publish_replay
 from ncds_drake.systems.safety_system import SafeLatentSkillSystem, move_obstacles
 from ncds_drake.systems.station import TCP, solve_start
@@ -424,29 +424,13 @@ def build_safety_region(skill, duration: float = 10.0, field_rate: float = SAFET
     plant, scene_graph = add_panda_on_table(builder, time_step)
     q0 = solve_start(plant, pose_map.to_transform(x_start))
 
-    state = builder.AddNamedSystem("pose_state", PoseState(plant, pose_map))
     safe = builder.AddNamedSystem("safe_latent_skill", SafeLatentSkillSystem(field, field_rate, centre_W, compile))
     source = builder.AddNamedSystem("obstacle_source", _obstacle_source(obstacles_W, steps))
-    cmd = builder.AddNamedSystem("pose_command", PoseCommand(skill.target, pose_map))
-    ctrl = builder.AddNamedSystem("controller", CartesianImpedanceController(plant, TCP, gains or POSE_GAINS,
-                                                                             q_nominal=q0))
-    plant_state = plant.get_state_output_port()
-    builder.Connect(plant_state, state.get_input_port())
-    builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
-    builder.Connect(state.GetOutputPort("state"), safe.GetInputPort("state"))
     builder.Connect(source.get_output_port(), safe.GetInputPort("obstacle_position"))
-    builder.Connect(state.GetOutputPort("state"), cmd.GetInputPort("state"))
-    builder.Connect(safe.GetOutputPort("velocity"), cmd.GetInputPort("velocity"))
-    builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))
-    builder.Connect(cmd.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
-    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port())
-    loggers = {"position": LogVectorOutput(state.GetOutputPort("position"), builder, 0.01),
-               "state": LogVectorOutput(state.GetOutputPort("state"), builder, 0.01),
-               "saturated": LogVectorOutput(ctrl.GetOutputPort("saturated"), builder, 0.01),
-               "safety": LogVectorOutput(safe.GetOutputPort("safety"), builder, 0.01),
-               "latent_state": LogVectorOutput(safe.GetOutputPort("latent_state"), builder, 0.01),
-               "obstacle": LogVectorOutput(source.get_output_port(), builder, 0.01)}
-    log_manifold_distance(builder, safe, loggers)
+    loggers = wire_pose_loop(builder, plant, safe, skill.target, pose_map, q0, gains)
+    loggers.update({"safety": LogVectorOutput(safe.GetOutputPort("safety"), builder, 0.01),
+                    "latent_state": LogVectorOutput(safe.GetOutputPort("latent_state"), builder, 0.01),
+                    "obstacle": LogVectorOutput(source.get_output_port(), builder, 0.01)})
     view = None
     if meshcat is not None:
         _add_pose_visualization(builder, scene_graph, meshcat, skill, pose_map)
