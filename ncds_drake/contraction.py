@@ -24,12 +24,13 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str) -> 
 
 
 class JacobianNetwork(nn.Module):
-    """J_θ: R^D → R^{D×D}, the (approximate) square root of −Ĵ."""
+    """J_θ: R^{D+C} → R^{D×D}, the (approximate) square root of −Ĵ; its input is the state,
+    or the state and a condition embedding ϖ (C = ``condition_dim``, paper Sec. CNCDS)."""
 
-    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str):
+    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str, condition_dim: int = 0):
         super().__init__()
         self.dim = dim
-        self.net = mlp(dim, hidden, dim * dim, activation)
+        self.net = mlp(dim + condition_dim, hidden, dim * dim, activation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x).reshape(-1, self.dim, self.dim)
@@ -56,10 +57,10 @@ class SkewNetwork(nn.Module):
     Adding A to Ĵ leaves its symmetric part, and so every bound on it, unchanged.
     """
 
-    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str):
+    def __init__(self, dim: int, hidden: tuple[int, ...], activation: str, condition_dim: int = 0):
         super().__init__()
         self.dim = dim
-        self.net = mlp(dim, hidden, dim * (dim - 1) // 2, activation)
+        self.net = mlp(dim + condition_dim, hidden, dim * (dim - 1) // 2, activation)
         self.register_buffer("rows", torch.triu_indices(dim, dim, offset=1)[0], persistent=False)
         self.register_buffer("cols", torch.triu_indices(dim, dim, offset=1)[1], persistent=False)
 

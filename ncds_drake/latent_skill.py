@@ -25,7 +25,7 @@ from ncds_drake.data.dataset import Dataset
 from ncds_drake.errors import NCDSError, SkillFileError
 from ncds_drake.integrate import rollout
 from ncds_drake.latent import LatentVAE, VAEConfig
-from ncds_drake.skill import SKILL_FORMAT, SKILL_VERSION, Skill, _arrays, _tensors, rollout_step
+from ncds_drake.skill import SKILL_FORMAT, SKILL_VERSION, Skill, _arrays, _tensors, no_condition, rollout_step
 from ncds_drake.validate import as_states, positive, positive_int
 
 
@@ -140,8 +140,9 @@ class LatentSkill:
         arr, single = as_states(x, self.dim, name)
         return torch.from_numpy(arr).to(self.dtype), single
 
-    def velocity(self, x) -> np.ndarray:
+    def velocity(self, x, condition=None) -> np.ndarray:
         """ẋ for one state (D,) or a batch (B, D), in the dataset's units."""
+        no_condition(condition)
         xt, single = self._batch(x)
         with torch.no_grad():
             v = self.field(xt).numpy().astype(np.float64)
@@ -179,10 +180,12 @@ class LatentSkill:
         return {"manifold_distance": r, "tolerance": self.manifold_tolerance,
                 "rate": self.transition_rate, "seconds": seconds, "off_manifold": r > self.manifold_tolerance}
 
-    def rollout(self, x0, steps: int, dt=None, method: str = "rk4", chart_velocity=None) -> np.ndarray:
+    def rollout(self, x0, steps: int, dt=None, method: str = "rk4", chart_velocity=None,
+                condition=None) -> np.ndarray:
         """Integral curves from x0: integrated in the chart (exactly the ambient ODE mapped by
         the diffeomorphism Φ) and decoded; (steps + 1, D) or (B, steps + 1, D).
         ``chart_velocity`` replaces u̇ (e.g. the safety field's modulated one)."""
+        no_condition(condition)
         xt, single = self._batch(x0, "x0")
         steps = positive_int(steps, "steps")
         dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)

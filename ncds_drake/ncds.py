@@ -11,6 +11,11 @@
 - ``pinned``: x0 trained, and f(x) = F(x) − F(x*) with F the line integral from x0, so
   f(x*) = 0 exactly with the flexibility of ``learned``. Subtracting a constant leaves the
   realized Jacobian ∂f/∂x unchanged.
+
+Conditioning (paper Sec. CNCDS): with ``condition_dim`` C > 0 every network takes [x, ϖ],
+so Ĵ([x, ϖ]) = −(J_θ([x, ϖ])ᵀJ_θ([x, ϖ]) + diag ε) and the line integral runs in x at a
+fixed ϖ. ``forward(x, condition, target)`` also takes the equilibrium x*(ϖ) per row; the
+anchor follows it: x0 = x* for ``target``, x0 = x* + (x0 − x*_train) for the learned ones.
 """
 
 from dataclasses import asdict, dataclass
@@ -48,6 +53,7 @@ class NCDSConfig:
     nodes: int = 16                 # Gauss–Legendre nodes K (or fixed steps for rk4/euler)
     rtol: float = 1e-7              # odeint tolerances, adaptive methods only
     atol: float = 1e-9
+    condition_dim: int = 0          # C: entries of the condition embedding ϖ the networks see
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -78,6 +84,9 @@ class NCDSConfig:
                             f"or one of {ODEINT_METHODS}")
         if self.nodes < 1:
             raise NCDSError(f"nodes must be >= 1, got {self.nodes}")
+        if int(self.condition_dim) != self.condition_dim or self.condition_dim < 0:
+            raise NCDSError(f"condition_dim must be an integer >= 0, got {self.condition_dim!r}")
+        self.condition_dim = int(self.condition_dim)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -94,8 +103,8 @@ class NCDS(nn.Module):
     def __init__(self, config: NCDSConfig, target: torch.Tensor | None = None):
         super().__init__()
         self.config = config
-        D = config.dim
-        self.jacobian_net = JacobianNetwork(D, config.hidden, config.activation)
+        D, C = config.dim, config.condition_dim
+        self.jacobian_net = JacobianNetwork(D, config.hidden, config.activation, C)
         x0 = torch.zeros(D) if target is None else torch.as_tensor(target, dtype=torch.float32).reshape(D)
         self.register_buffer("target", x0.clone())
         if config.anchor == "target":
@@ -107,27 +116,29 @@ class NCDS(nn.Module):
         else:
             self.register_buffer("xdot0", torch.zeros(D))
         self.regulariser = make_regulariser(config.regulariser, D, config.epsilon, config.beta,
-                                            config.spread_cap, config.activation, config.epsilon_floor)
-        self.skew_net = (SkewNetwork(D, config.hidden, config.activation)
+                                            config.spread_cap, config.activation, config.epsilon_floor, C)
+        self.skew_net = (SkewNetwork(D, config.hidden, config.activation, C)
                          if config.jacobian == "asymmetric" else None)
 
     def epsilon(self, x: torch.Tensor) -> torch.Tensor:
-        """ε at x: (D,) when it does not depend on x, else (N, D); always > 0."""
+        """ε at x (or at [x, ϖ]): (D,) when it does not depend on x, else (N, D); always > 0."""
         return self.regulariser(x)
 
     def jacobian_hat(self, x: torch.Tensor) -> torch.Tensor:
         """The designed Jacobian Ĵ(x) = −(J_θᵀJ_θ + diag ε) [+ A(x)], (N, D, D); not ∂f/∂x.
 
-        ``unconstrained`` (ablation): Ĵ = J_θ(x) itself, with no negativity.
+        For a conditional field ``x`` is [x, ϖ], (N, D + C). ``unconstrained`` (ablation):
+        Ĵ = J_θ(x) itself, with no negativity.
         """
         if self.config.jacobian == "unconstrained":
             return self.jacobian_net(x)
         J = negative_definite(self.jacobian_net(x), self.epsilon(x))
         return J if self.skew_net is None else J + self.skew_net(x)
 
-    def regularisation_loss(self, x: torch.Tensor) -> torch.Tensor:
-        """L_ε of the regulariser at the batch x (0 for ``constant``)."""
-        return self.regulariser.loss(x, self.jacobian_hat)
+    def regularisation_loss(self, x: torch.Tensor, condition: torch.Tensor | None = None) -> torch.Tensor:
+        """L_ε of the regulariser at the batch x, or [x, ϖ] (0 for ``constant``)."""
+        z = x if condition is None else torch.cat([x, condition], dim=-1)
+        return self.regulariser.loss(z, self.jacobian_hat)
 
     def _jacobian_vector(self, points: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         if self.config.jacobian == "unconstrained":
@@ -137,8 +148,34 @@ class NCDS(nn.Module):
             out = out + torch.bmm(self.skew_net(points), v.unsqueeze(-1)).squeeze(-1)
         return out
 
-    def forward(self, x: torch.Tensor, integrator: str | None = None, nodes: int | None = None) -> torch.Tensor:
-        """Velocity f(x) for a batch x (B, D); ``integrator``/``nodes`` override the config."""
+    def forward(self, x: torch.Tensor, integrator: str | None = None, nodes: int | None = None,
+                condition: torch.Tensor | None = None, target: torch.Tensor | None = None) -> torch.Tensor:
+        """Velocity f(x) for a batch x (B, D); ``integrator``/``nodes`` override the config.
+
+        A conditional field needs ``condition`` ϖ (B, C) and may take ``target`` x*(ϖ)
+        (B, D), the equilibrium the anchor follows (default: the training target)."""
+        c = self.config
+        if (condition is None) != (c.condition_dim == 0):
+            raise NCDSError(f"this field takes a condition of {c.condition_dim} entries; got "
+                            f"{'none' if condition is None else tuple(condition.shape)}")
+        if condition is None and target is None:
+            return self._unconditional(x, integrator, nodes)
+        B = len(x)
+        x_star = self.target.expand(B, -1) if target is None else target
+        x0 = x_star if c.anchor == "target" else x_star + (self.x0 - self.target)
+        apply = self._jacobian_vector
+        if condition is not None:
+            def apply(points, v):  # [c(t), ϖ]: the rows are node-major, so row r has ϖ[r mod B]
+                rep = condition.repeat(len(points) // len(condition), 1)
+                return self._jacobian_vector(torch.cat([points, rep], dim=-1), v)
+        if c.anchor == "pinned":  # F(x*(ϖ)) rides along in the same batched call
+            both = line_integral(apply, torch.cat([x0, x0]), torch.cat([x, x_star]), nodes or c.nodes,
+                                 integrator or c.integrator, c.rtol, c.atol)
+            return both[:B] - both[B:]
+        F = line_integral(apply, x0, x, nodes or c.nodes, integrator or c.integrator, c.rtol, c.atol)
+        return self.xdot0 + F
+
+    def _unconditional(self, x, integrator, nodes):
         c = self.config
         pinned = c.anchor == "pinned"
         if pinned:  # F(x*) rides along in the same batched call

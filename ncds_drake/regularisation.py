@@ -84,12 +84,13 @@ class StateIndependentEpsilon(nn.Module):
 
 
 class StateDependentEpsilon(nn.Module):
-    """ε(x) = g_δ(x)² + floor from a small network, started near ``spread_start``."""
+    """ε(x) = g_δ(x)² + floor from a small network, started near ``spread_start``; with a
+    condition, g_δ takes [x, ϖ]."""
 
     def __init__(self, dim: int, epsilon: float, beta: float, cap: float, floor: float = PAPER_FLOOR,
-                 hidden=(32, 32), activation="tanh"):
+                 hidden=(32, 32), activation="tanh", condition_dim: int = 0):
         super().__init__()
-        self.net = mlp(dim, tuple(hidden), dim, activation)
+        self.net = mlp(dim + condition_dim, tuple(hidden), dim, activation)
         with torch.no_grad():
             self.net[-1].weight.mul_(0.01)
             self.net[-1].bias.copy_((spread_start(dim, epsilon, cap) - floor).clamp(min=0).sqrt())
@@ -103,11 +104,12 @@ class StateDependentEpsilon(nn.Module):
 
 
 def make_regulariser(name: str, dim: int, epsilon: float, beta: float, cap: float, activation: str,
-                     floor: float = PAPER_FLOOR) -> nn.Module:
+                     floor: float = PAPER_FLOOR, condition_dim: int = 0) -> nn.Module:
+    """The regulariser ``name``; a state-dependent ε(x, ϖ) also sees the condition (C entries)."""
     if name == "constant":
         return ConstantEpsilon(dim, epsilon)
     if name == "eigenvalue":
         return EigenvalueSpread(dim, epsilon, beta, cap)
     if name == "state-independent":
         return StateIndependentEpsilon(dim, epsilon, beta, cap, floor)
-    return StateDependentEpsilon(dim, epsilon, beta, cap, floor, activation=activation)
+    return StateDependentEpsilon(dim, epsilon, beta, cap, floor, activation=activation, condition_dim=condition_dim)

@@ -48,6 +48,13 @@ def rollout_step(dt, batch: int, method: str, default: float, dtype: torch.dtype
     return torch.from_numpy(dt).to(dtype).unsqueeze(-1)
 
 
+def no_condition(condition) -> None:
+    """An unconditional skill refuses a condition (rather than ignoring it)."""
+    if condition is not None:
+        raise NCDSError("this skill is not conditional: it takes no condition (train one with "
+                        "`ncds-drake train-conditional` to condition on a task)")
+
+
 class Skill:
     """A learned contractive velocity field ẋ = f(x) in the demonstrations' units."""
 
@@ -97,8 +104,9 @@ class Skill:
         arr, single = as_states(x, self.dim, name)
         return torch.from_numpy(arr).to(self.dtype), single
 
-    def velocity(self, x) -> np.ndarray:
+    def velocity(self, x, condition=None) -> np.ndarray:
         """ẋ = f(x) for one state (D,) or a batch (B, D); returns the same leading shape."""
+        no_condition(condition)
         xt, single = self._batch(x)
         with torch.no_grad():
             v = self.field(xt).numpy().astype(np.float64)
@@ -110,13 +118,14 @@ class Skill:
         J = jacobian_of(self.field, xt).detach().numpy().astype(np.float64)
         return J[0] if single else J
 
-    def rollout(self, x0, steps: int, dt=None, method: str = "rk4") -> np.ndarray:
+    def rollout(self, x0, steps: int, dt=None, method: str = "rk4", condition=None) -> np.ndarray:
         """Integral curves from x0 (D,) or (B, D): (steps + 1, D) or (B, steps + 1, D).
 
         ``dt`` defaults to the demonstrations' mean sampling interval; a (B,) array gives
         each start its own step (fixed-step methods). ``method`` is ``rk4``/``midpoint``/
         ``euler`` or any torchdiffeq method (``dopri5``, …).
         """
+        no_condition(condition)
         xt, single = self._batch(x0, "x0")
         steps = positive_int(steps, "steps")
         dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)
@@ -147,6 +156,9 @@ class Skill:
         if d.get("kind") == "latent":
             from ncds_drake.latent_skill import LatentSkill
             return LatentSkill.from_dict(d, path)
+        if d.get("kind") == "conditional":
+            from ncds_drake.conditional_skill import ConditionalSkill
+            return ConditionalSkill.from_dict(d, path)
         return cls.from_dict(d, path)
 
     @classmethod
