@@ -122,6 +122,21 @@ class ConditionalSkill:
         """The plain skill of one condition (see the module docstring)."""
         return BoundSkill(self, condition)
 
+    def encode(self, condition):
+        """(encoded, x*) of one checked raw condition: what a control loop keeps while the
+        condition does not change (``velocity_at`` uses it)."""
+        cond, _ = check_condition(self.condition_config, condition)
+        with torch.no_grad():
+            encoded = self.model.encoder(cond[:1])
+            return encoded, self.model.equilibrium(cond[:1], encoded)
+
+    def velocity_at(self, x, encoded, x_star) -> np.ndarray:
+        """ẋ (D,) at one state and an encoded condition from :meth:`encode`."""
+        arr, _ = as_states(x, self.dim)
+        with torch.no_grad():
+            y = (torch.from_numpy(arr).float() - self._center) / self._scale
+            return (self._scale * self.model.velocity(y, encoded, x_star))[0].double().numpy()
+
     # Queries, in the dataset's units.
     def field(self, x: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         """f(x; ϖ) for a torch batch (B, D) and checked raw conditions (B, …); differentiable in x."""

@@ -159,6 +159,9 @@ class Skill:
         if d.get("kind") == "conditional":
             from ncds_drake.conditional_skill import ConditionalSkill
             return ConditionalSkill.from_dict(d, path)
+        if d.get("kind") == "conditional-latent":
+            from ncds_drake.conditional_latent import ConditionalLatentSkill
+            return ConditionalLatentSkill.from_dict(d, path)
         return cls.from_dict(d, path)
 
     @classmethod
