@@ -74,11 +74,44 @@ def cmd_train(a) -> int:
     return 0
 
 
-def cmd_evaluate(a) -> int:
-    from ncds_drake.evaluation import EvalConfig, evaluate, evaluate_latent
-    from ncds_drake.skill import Skill
+def _tasks(skill, task):
+    """[(label, skill)]: a conditional skill bound to each task (or only ``task``), else itself."""
+    if not hasattr(skill, "bind"):
+        if task is not None:
+            raise NCDSError("--task is for conditional skills; this one is not conditional")
+        return [(None, skill)]
+    n = len(skill.tasks)
+    if task is not None and not 0 <= task < n:
+        raise NCDSError(f"--task must be in 0..{n - 1} for this skill, got {task}")
+    conditional = skill.latent if hasattr(skill, "latent") else skill
+    names = conditional.task_names
+    return [(f"task {k} ({names[k]})", skill.bind(conditional.condition_of(k)))
+            for k in (range(n) if task is None else [task])]
 
-    skill = Skill.load(a.skill)
+
+def _per_task(a, run) -> int:
+    """Run ``run(a_k, skill_k)`` per task of a conditional skill (JSON files get a suffix)."""
+    from ncds_drake.skill import Skill
+    tasks = _tasks(Skill.load(a.skill), a.task)
+    for k, (label, skill) in enumerate(tasks):
+        if label is not None:
+            print(f"{label}:")
+        json_k = a.json
+        if a.json and len(tasks) > 1:
+            json_k = str(Path(a.json).with_suffix(f".task{k if a.task is None else a.task}.json"))
+        code = run(argparse.Namespace(**{**vars(a), "json": json_k}), skill)
+        if code:
+            return code
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    return _per_task(a, _evaluate)
+
+
+def _evaluate(a, skill) -> int:
+    from ncds_drake.evaluation import EvalConfig, evaluate, evaluate_latent
+
     if hasattr(skill, "latent"):
         return _evaluate_latent(a, evaluate_latent(skill, EvalConfig(curves=a.curves, steps=a.steps)))
     result = evaluate(skill, EvalConfig(curves=a.curves, steps=a.steps))
@@ -115,10 +148,12 @@ def _evaluate_latent(a, result: dict) -> int:
 
 
 def cmd_certify(a) -> int:
-    from ncds_drake.audit import AuditConfig, audit_skill
-    from ncds_drake.skill import Skill
+    return _per_task(a, _certify)
 
-    skill = Skill.load(a.skill)
+
+def _certify(a, skill) -> int:
+    from ncds_drake.audit import AuditConfig, audit_skill
+
     if hasattr(skill, "latent"):
         print(f"{a.skill}: a latent skill; auditing its latent field ż = f(z) (d={skill.latent_dim}). "
               "The decoded field contracts in the pullback of this metric by the chart Φ.")
@@ -146,11 +181,30 @@ def cmd_certify(a) -> int:
 
 
 def cmd_plot(a) -> int:
-    from ncds_drake.plots import plot_contraction, plot_field, plot_latent, plot_loss
+    from ncds_drake.plots import plot_fields, plot_loss
     from ncds_drake.skill import Skill
 
     skill = Skill.load(a.skill)
-    out = Path(a.out)
+    tasks, out = _tasks(skill, a.task), Path(a.out)
+    if len(tasks) == 1:
+        return _plot(a, tasks[0][1], out)
+    # A conditional skill: every task's field in one figure (planar), or the latent plots per task.
+    first = tasks[0][1]
+    if hasattr(first, "latent"):
+        for k, (_label, s) in enumerate(tasks):
+            _plot(a, s, out / f"task{k}")
+        return 0
+    if first.dim == 2:
+        print(plot_fields([s for _, s in tasks], [label for label, _ in tasks], out / "tasks.png",
+                          columns=min(3, len(tasks)), caption=f"{skill.metadata.get('dataset')}: one network, "
+                          "the field at each task's condition"))
+    print(plot_loss(first, out / "loss.png"))
+    print(f"(--task K plots one task's field and contraction in full)")
+    return 0
+
+
+def _plot(a, skill, out) -> int:
+    from ncds_drake.plots import plot_contraction, plot_field, plot_latent, plot_loss
     if hasattr(skill, "latent"):
         print(plot_latent(skill, out / "latent.png"))
         if skill.latent_dim != 2:
@@ -163,6 +217,51 @@ def cmd_plot(a) -> int:
     return 0
 
 
+def _configs(a, dim: int):
+    from ncds_drake.ncds import NCDSConfig
+    from ncds_drake.train import TrainConfig
+    mcfg = NCDSConfig(dim=dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
+                      epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
+                      anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
+    tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
+                       max_time=a.max_time, subsample=a.subsample, progress=not a.quiet)
+    return mcfg, tcfg
+
+
+def cmd_train_conditional(a) -> int:
+    from ncds_drake.data.conditional import ConditionalDataset, load_conditional
+    from ncds_drake.train_conditional import default_condition, train_conditional_skill
+
+    data = load_conditional(a.data)
+    if a.condition == "label" and data.kind == "vector":
+        data = ConditionalDataset(data.name, data.tasks, "label", task_names=data.task_names)
+    elif a.condition not in (None, data.kind):
+        raise NCDSError(f"{a.data} is conditioned on {data.kind}s; --condition {a.condition} does not apply")
+    options = {k: v for k, v in (("embedding", a.embedding), ("backbone", a.backbone),
+                                 ("head_hidden", a.head_hidden), ("ce_weight", a.ce_weight)) if v is not None}
+    if data.kind == "vector" and set(options) - {"ce_weight"}:
+        raise NCDSError(f"--embedding/--backbone/--head-hidden are for label or image conditions, not {a.data}")
+    mcfg, tcfg = _configs(a, a.latent_dim or data.dim)
+    if a.latent_dim:
+        from ncds_drake.conditional_latent import train_conditional_latent_skill
+        vcfg = _configs(a, a.latent_dim)[1]
+        vcfg.epochs, vcfg.subsample, vcfg.patience = a.vae_epochs, 2, 200
+        skill = train_conditional_latent_skill(data, a.latent_dim, mcfg, tcfg, vae_train=vcfg,
+                                               equilibrium=a.equilibrium)
+    else:
+        skill = train_conditional_skill(data, mcfg, tcfg, condition=default_condition(data, **options),
+                                        equilibrium=a.equilibrium, holdout=a.holdout)
+    path = skill.save(a.out)
+    m = skill.metadata if not a.latent_dim else skill.latent.metadata
+    line = (f"trained {data.name}: {data.n_tasks} tasks, {data.kind} condition, D={data.dim}, in "
+            f"{skill.metadata['training_seconds']:.1f} s, {m['epochs']} epochs, final loss {m['final_loss']:.3e}")
+    if "heldout_label_accuracy" in m:
+        line += f"; held-out label accuracy {100 * m['heldout_label_accuracy']:.1f}% ({m['heldout_images']} images)"
+    print(line + f" -> {path}")
+    return 0
+
+
 def cmd_simulate(a) -> int:
     import torch
 
@@ -172,6 +271,8 @@ def cmd_simulate(a) -> int:
     # The Drake loop queries one state at a time: on 2 cores two torch threads made one
     # modulated latent update 332 ms instead of 13.6 ms (safety_region, measured).
     torch.set_num_threads(1)
+    if a.scenario == "vision_grasp":
+        return _simulate_vision(a)
     result = simulate(Skill.load(a.skill), a.scenario, a.duration, html=a.html, meshcat=a.meshcat)
     if "meshcat_url" in result:
         print(f"Meshcat: {result['meshcat_url']}")
@@ -195,6 +296,34 @@ def cmd_simulate(a) -> int:
         print(f"  replay: {result['html']}")
     if a.json:
         write_json(result, a.json)
+    return 0
+
+
+def _simulate_vision(a) -> int:
+    from pydrake.geometry import Meshcat
+
+    from ncds_drake.skill import Skill
+    from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
+
+    viewer = Meshcat() if (a.meshcat or a.html) else None
+    drop = Skill.load(a.drop) if a.drop else None
+    station = build_vision_grasp(Skill.load(a.skill), drop, position=a.position, seed=a.seed,
+                                 duration=a.duration or 10.0, hold=a.hold, meshcat=viewer)
+    r = run_vision_grasp(station, html=a.html)
+    print(f"vision_grasp: object at position {r['position']}, {r['duration']:.1f} s simulated in "
+          f"{r['wall_seconds']:.1f} s (real-time factor {r['real_time_factor']:.2f}, camera + encoder + field "
+          f"at {r['field_rate_hz']:g} Hz, condition {r['hold']})")
+    print(f"  image → task {r['predicted_at_start']} at the start, {r['predicted_final']} at the end; the hand went "
+          f"to object {r['went_to']}, {r['closest_to_object_mm']:.1f} mm from its centre: "
+          f"{'reached the right object' if r['reached_right_object'] else 'MISSED'}")
+    if "drop_final_error_mm" in r:
+        print(f"  grasp reached at {r['grasp_seconds']:.2f} s, then dropped: {r['drop_final_error_mm']:.1f} mm from the drop pose")
+    if viewer is not None:
+        print(f"Meshcat: {viewer.web_url()}")
+    if a.html:
+        print(f"  replay: {r['html']}")
+    if a.json:
+        write_json(r, a.json)
     return 0
 
 
@@ -227,26 +356,11 @@ def cmd_datasets(_a) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from ncds_drake.audit import AuditConfig
+def _add_model_arguments(t, N, T) -> None:
+    """The NCDS and training options ``train`` and ``train-conditional`` share."""
     from ncds_drake.contraction import ACTIVATIONS
-    from ncds_drake.evaluation import EvalConfig
-    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS, NCDSConfig as N
+    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS
     from ncds_drake.regularisation import REGULARISERS
-    from ncds_drake.train import TrainConfig as T
-
-    p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    t = sub.add_parser("train", help="learn a skill from demonstrations")
-    t.add_argument("--data", required=True, help="dataset: lasa:NAME, lasa:A,B[,...] (stacked), lasa4d, lasa8d, "
-                                                  "lasa44, pose[:P,O], panda-v or reach (see `ncds-drake datasets`)")
-    t.add_argument("--latent-dim", type=int, default=0,
-                   help="learn NCDS in a d-dimensional latent space of an injective-flow VAE (0: no VAE)")
-    t.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills; early stopping)")
-    t.add_argument("--transition-rate", type=float, default=None,
-                   help="rate k of the return to the decoder's manifold, 1/s (default 10 / demo duration)")
-    t.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
     t.add_argument("--hidden", type=_hidden, default=_default(N, "hidden"),
                    help="hidden layer widths, comma-separated (default %(default)s)")
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
@@ -278,15 +392,58 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--max-time", type=float, default=0.0, help="wall-clock budget in seconds (0: none)")
     t.add_argument("--subsample", type=int, default=_default(T, "subsample"),
                    help="train on every k-th sample (default %(default)s)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from ncds_drake.audit import AuditConfig
+    from ncds_drake.contraction import ACTIVATIONS
+    from ncds_drake.evaluation import EvalConfig
+    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS, NCDSConfig as N
+    from ncds_drake.regularisation import REGULARISERS
+    from ncds_drake.train import TrainConfig as T
+
+    p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    t = sub.add_parser("train", help="learn a skill from demonstrations")
+    t.add_argument("--data", required=True, help="dataset: lasa:NAME, lasa:A,B[,...] (stacked), lasa4d, lasa8d, "
+                                                  "lasa44, pose[:P,O], panda-v or reach (see `ncds-drake datasets`)")
+    t.add_argument("--latent-dim", type=int, default=0,
+                   help="learn NCDS in a d-dimensional latent space of an injective-flow VAE (0: no VAE)")
+    t.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills; early stopping)")
+    t.add_argument("--transition-rate", type=float, default=None,
+                   help="rate k of the return to the decoder's manifold, 1/s (default 10 / demo duration)")
+    t.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
+    _add_model_arguments(t, N, T)
     t.add_argument("--drop-first", type=int, default=10, help="samples dropped at each demo's start")
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--no-scale", action="store_true", help="train in the dataset's units, unscaled")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
 
+    tc = sub.add_parser("train-conditional", help="learn one conditional skill for several tasks (CNCDS)")
+    tc.add_argument("--data", required=True, help="lasa-cond:shape, lasa-cond:target, lasa-cond:shape-target, "
+                                                  "vision-grasp:grasp or vision-grasp:drop")
+    tc.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
+    tc.add_argument("--condition", choices=["vector", "label", "image"],
+                    help="condition kind (default: the dataset's; a vector set may be trained on labels)")
+    tc.add_argument("--equilibrium", choices=["common", "condition", "task"],
+                    help="where x*(ϖ) comes from (default: implied by the dataset)")
+    tc.add_argument("--embedding", type=int, help="label/image embedding size E (default 3)")
+    tc.add_argument("--backbone", help="frozen image backbone: small-cnn (default) or torchvision:NAME (local weights)")
+    tc.add_argument("--head-hidden", type=int, help="image head's hidden layer (default 1000, the paper's)")
+    tc.add_argument("--ce-weight", type=float, help="weight of the cross-entropy loss (image; default 1)")
+    tc.add_argument("--holdout", type=float, default=0.2, help="share of each task's images held out (default 0.2)")
+    tc.add_argument("--latent-dim", type=int, default=0, help="d > 0: a conditional latent NCDS (VAE + flow decoder)")
+    tc.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills)")
+    _add_model_arguments(tc, N, T)
+    tc.add_argument("--quiet", action="store_true", help="no progress bar")
+    tc.set_defaults(func=cmd_train_conditional)
+
     e = sub.add_parser("evaluate", help="accuracy, time inside the demo region, contraction metrics")
     e.add_argument("skill")
     e.add_argument("--json", help="also write the full result as JSON")
+    e.add_argument("--task", type=int, help="conditional skill: only this task (default: every task)")
     e.add_argument("--curves", type=int, default=_default(EvalConfig, "curves"), help="grid integral curves")
     e.add_argument("--steps", type=int, default=_default(EvalConfig, "steps"), help="points per grid curve")
     e.set_defaults(func=cmd_evaluate)
@@ -294,6 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("certify", help="contraction audit of the realized field ∂f/∂x")
     c.add_argument("skill")
     c.add_argument("--json", help="also write the full report as JSON")
+    c.add_argument("--task", type=int, help="conditional skill: only this task (default: every task)")
     c.add_argument("--grid", type=int, default=_default(AuditConfig, "grid"), help="grid points per axis")
     c.add_argument("--samples", type=int, default=_default(AuditConfig, "samples"), help="random points")
     c.add_argument("--enlarge", type=float, default=_default(AuditConfig, "enlarge"),
@@ -305,6 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="field, contraction heatmaps and loss curve as PNG")
     pl.add_argument("skill")
     pl.add_argument("--out", required=True, help="output folder")
+    pl.add_argument("--task", type=int, help="conditional skill: this task's field and contraction in full")
     pl.set_defaults(func=cmd_plot)
 
     s = sub.add_parser("simulate", help="run a skill on the simulated Panda (Drake)")
@@ -312,8 +471,14 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "6-D pose for full_pose, 7-D joint for joint_space")
     s.add_argument("--scenario", default="draw_lasa",
                    help="draw_lasa, push_recovery, obstacle (planar; or a scenario YAML file), "
-                        "full_pose, joint_space or safety_region (6-D pose latent skill)")
+                        "full_pose, joint_space or safety_region (6-D pose latent skill), "
+                        "vision_grasp (image-conditioned grasp skill, --drop for the drop skill)")
     s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    s.add_argument("--drop", help="vision_grasp: the image-conditioned drop skill, run once the grasp is reached")
+    s.add_argument("--position", type=int, default=0, help="vision_grasp: where the object lies, 0-2 (default 0)")
+    s.add_argument("--seed", type=int, default=0, help="vision_grasp: seed of the scene variation and start")
+    s.add_argument("--hold", default="first", choices=["first", "live"],
+                   help="vision_grasp: condition on the first image (the paper's, default) or on every frame")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")

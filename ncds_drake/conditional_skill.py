@@ -8,6 +8,8 @@ returns a plain :class:`~ncds_drake.skill.Skill` (its ``velocity``, ``jacobian``
 latent skill's latent field) works for one task of a conditional one.
 """
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
@@ -31,7 +33,9 @@ class _BoundModel(nn.Module):
 
     def __init__(self, model: ConditionalNCDS, embedding: torch.Tensor, x_star: torch.Tensor | None):
         super().__init__()
-        self.inner, self.embedding, self.x_star = model, embedding, x_star
+        self.inner = model
+        self.register_buffer("embedding", embedding.detach().clone())
+        self.register_buffer("x_star", None if x_star is None else x_star.detach().clone())
         self.config = model.config
 
     def forward(self, y, integrator=None, nodes=None):
@@ -61,11 +65,15 @@ class BoundSkill(Skill):
         self.task = int(task)
 
     def _sync_scaling(self):
-        self._center = torch.as_tensor(self.scaling.center, dtype=torch.float32)
+        self._center = torch.as_tensor(self.scaling.center, dtype=self.model.embedding.dtype)
         self._scale = float(self.scaling.scale)
 
-    def to(self, dtype):
-        raise NCDSError("a bound conditional skill computes in float32; bind the condition again instead")
+    def to(self, dtype: torch.dtype) -> "BoundSkill":
+        """A copy computing in ``dtype`` (e.g. float64 for audits); the encoding is kept."""
+        other = copy.copy(self)
+        other.model = copy.deepcopy(self.model).to(dtype)
+        other._sync_scaling()
+        return other
 
     def save(self, path):
         raise NCDSError("save the conditional skill itself, not one bound condition of it")

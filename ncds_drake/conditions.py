@@ -116,6 +116,14 @@ class ImageEncoder(nn.Module):
         self.head = nn.Sequential(nn.Linear(self.backbone.features, config.head_hidden), nn.ReLU(),
                                   nn.Linear(config.head_hidden, config.embedding))
         self.classifier = nn.Linear(config.embedding, config.size)
+        self.register_buffer("feature_mean", torch.zeros(self.backbone.features))
+        self.register_buffer("feature_scale", torch.ones(self.backbone.features))
+
+    def fit_feature_normalisation(self, features: torch.Tensor) -> None:
+        """Standardise the head's input with the training images' feature mean and spread
+        (fixed afterwards, saved with the skill): the head then trains at any backbone's scale."""
+        self.feature_mean.copy_(features.mean(dim=0))
+        self.feature_scale.copy_(features.std(dim=0).clamp_min(1e-3 * float(features.std()) + 1e-12))
 
     def train(self, mode: bool = True):
         super().train(mode)
@@ -131,7 +139,7 @@ class ImageEncoder(nn.Module):
     def from_features(self, features: torch.Tensor) -> Encoded:
         """The trained part: embedding and logits from backbone features (training uses this
         on features computed once, since the backbone never changes)."""
-        embedding = self.head(features)
+        embedding = self.head((features - self.feature_mean) / self.feature_scale)
         return Encoded(embedding, logits=self.classifier(embedding))
 
     def forward(self, condition: torch.Tensor) -> Encoded:

@@ -99,6 +99,7 @@ def train_conditional_skill(data: ConditionalDataset, model_config: NCDSConfig |
     elif data.kind == "image":
         train_idx, held = holdout_split(data.image_labels, holdout, cfg.seed)
         features = model.encoder.features(torch.from_numpy(data.images[train_idx]))
+        model.encoder.fit_feature_normalisation(features)
         pools = [torch.as_tensor(np.flatnonzero(data.image_labels[train_idx] == k)) for k in range(data.n_tasks)]
         generator = torch.Generator().manual_seed(cfg.seed)
 

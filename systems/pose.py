@@ -186,10 +186,13 @@ def _add_pose_visualization(builder, scene_graph, meshcat, skill, pose_map: Pose
     meshcat.SetCameraPose(centre + np.array([0.6, -0.8, 0.4]), centre)
 
 
-def wire_pose_loop(builder, plant, field_system, target, pose_map: PoseMap, q0, gains=None) -> dict:
+def wire_pose_loop(builder, plant, field_system, target, pose_map: PoseMap, q0, gains=None,
+                   also_state=()) -> dict:
     """PoseState → ``field_system`` (its ``state`` → ``velocity``) → PoseCommand →
     CartesianImpedanceController → plant, added to ``builder``; returns the loggers
-    (position, state, saturated, and the manifold distance of a latent field system)."""
+    (position, state, saturated, and the manifold distance of a latent field system).
+    The pose state also feeds the input ports ``also_state`` (e.g. systems upstream of
+    ``field_system``)."""
     state = builder.AddNamedSystem("pose_state", PoseState(plant, pose_map))
     cmd = builder.AddNamedSystem("pose_command", PoseCommand(target, pose_map))
     ctrl = builder.AddNamedSystem("controller", CartesianImpedanceController(plant, TCP, gains or POSE_GAINS,
@@ -198,6 +201,8 @@ def wire_pose_loop(builder, plant, field_system, target, pose_map: PoseMap, q0, 
     builder.Connect(plant_state, state.get_input_port())
     builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
     builder.Connect(state.GetOutputPort("state"), field_system.GetInputPort("state"))
+    for port in also_state:
+        builder.Connect(state.GetOutputPort("state"), port)
     builder.Connect(state.GetOutputPort("state"), cmd.GetInputPort("state"))
     builder.Connect(field_system.GetOutputPort("velocity"), cmd.GetInputPort("velocity"))
     builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))

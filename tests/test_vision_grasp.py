@@ -1,0 +1,154 @@
+"""Conditional skills in Drake: the condition port, the image-conditioned vision_grasp scenario
+with the bundled skills, the image encoder trained on a small rendered set, and bad input."""
+
+import numpy as np
+import pytest
+import torch
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from ncds_drake.conditional_skill import ConditionalSkill
+from ncds_drake.data.conditional import ConditionalDataset, lasa_target_conditioning
+from ncds_drake.data.vision import load_vision_set
+from ncds_drake.errors import NCDSError
+from ncds_drake.ncds import NCDSConfig
+from ncds_drake.skill import Skill
+from ncds_drake.systems.conditional_system import ConditionalSkillSystem
+from ncds_drake.systems.panda import models_dir
+from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
+from ncds_drake.systems.vision_scene import OBJECT_POSITIONS_W, SceneVariation, render_snapshot, sample_variation
+from ncds_drake.train import TrainConfig
+from ncds_drake.train_conditional import train_conditional_skill
+
+SKILLS = models_dir() / "skills"
+
+
+@pytest.fixture(scope="module")
+def grasp():
+    return Skill.load(SKILLS / "vision_grasp.skill")
+
+
+@pytest.fixture(scope="module")
+def target_skill():
+    return Skill.load(SKILLS / "lasa_target.skill")
+
+
+def _vector_diagram(skill, condition, state, connect=True):
+    builder = DiagramBuilder()
+    sys = builder.AddSystem(ConditionalSkillSystem(skill, rate=100.0))
+    x = builder.AddSystem(ConstantVectorSource(np.asarray(state, float)))
+    builder.Connect(x.get_output_port(), sys.GetInputPort("state"))
+    if connect:
+        c = builder.AddSystem(ConstantVectorSource(np.asarray(condition, float)))
+        builder.Connect(c.get_output_port(), sys.GetInputPort("condition"))
+    return builder.Build(), sys
+
+
+def test_condition_port_gives_the_skills_velocity(target_skill):
+    state, condition = [-20.0, 6.0], [4.0, -3.0]
+    diagram, sys = _vector_diagram(target_skill, condition, state)
+    sim = Simulator(diagram)
+    sim.Initialize()
+    sim.AdvanceTo(0.02)
+    ctx = sys.GetMyContextFromRoot(sim.get_context())
+    assert np.allclose(sys.GetOutputPort("velocity").Eval(ctx), target_skill.velocity(state, condition), atol=1e-5)
+    assert np.allclose(sys.GetOutputPort("equilibrium").Eval(ctx), condition, atol=1e-5)
+
+
+def test_missing_condition_is_a_clear_error(target_skill):
+    diagram, _ = _vector_diagram(target_skill, None, [0.0, 0.0], connect=False)
+    with pytest.raises(RuntimeError, match="condition port is not connected"):
+        Simulator(diagram).Initialize()
+
+
+def test_system_refuses_unconditional_skill(line_skill):
+    with pytest.raises(NCDSError, match="ConditionalSkill"):
+        ConditionalSkillSystem(line_skill)
+    with pytest.raises(NCDSError, match="hold"):
+        ConditionalSkillSystem(Skill.load(SKILLS / "lasa_target.skill"), hold="sometimes")
+
+
+def test_bundled_vision_skill_classifies_fresh_renders(grasp):
+    rng = np.random.default_rng(123)
+    for k in range(3):
+        image = render_snapshot(sample_variation(rng, k))
+        assert int(np.argmax(grasp.classify(image))) == k
+        assert np.linalg.norm(grasp.target_for(image)[:3] - grasp.tasks[k].target[:3]) < 0.01
+
+
+@pytest.mark.parametrize("position", [0, 2])
+def test_vision_grasp_runs_and_heads_for_the_right_object(grasp, position):
+    station = build_vision_grasp(grasp, position=position, seed=7, duration=2.0)
+    r = run_vision_grasp(station)
+    path = np.array(r["tcp_path"])
+    obj = np.array(r["object_xy"])
+    d = np.linalg.norm(path[:, :2] - obj, axis=1)
+    assert r["predicted_at_start"] == position
+    assert d[-1] < 0.6 * d[0]                         # two seconds in, well on the way
+    others = [np.linalg.norm(path[-1, :2] - p) for k, p in enumerate(OBJECT_POSITIONS_W) if k != position]
+    assert r["went_to"] == position and d[-1] < min(others)
+
+
+def test_vision_grasp_bad_input(grasp, target_skill):
+    with pytest.raises(NCDSError, match="image-conditioned"):
+        build_vision_grasp(target_skill)
+    with pytest.raises(NCDSError, match="position"):
+        build_vision_grasp(grasp, position=3)
+    with pytest.raises(NCDSError, match="field_rate"):
+        build_vision_grasp(grasp, field_rate=0.0)
+
+
+def test_wrong_image_size_through_the_port(grasp):
+    """A camera of another size than the skill was trained on stops the run with the shape."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+    from ncds_drake.systems.panda import add_table
+    from ncds_drake.systems.vision_scene import add_camera
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 1e-3)
+    add_table(plant, Parser(plant))
+    plant.Finalize()
+    camera = add_camera(builder, scene_graph, size=(32, 24))
+    sys = builder.AddSystem(ConditionalSkillSystem(grasp, 30.0))
+    builder.Connect(camera.color_image_output_port(), sys.GetInputPort("condition"))
+    x = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(x.get_output_port(), sys.GetInputPort("state"))
+    with pytest.raises(RuntimeError, match=r"shape \(24, 32, 3\)"):
+        Simulator(builder.Build()).Initialize()
+
+
+def test_image_encoder_trains_on_a_small_rendered_set():
+    """Ten fresh renders per position, a few epochs: the head and the field train end to end
+    (L_vel + L_ε + L_CE) and the classifier separates the positions."""
+    vision = load_vision_set()
+    rng = np.random.default_rng(5)
+    images, labels = [], []
+    for k in range(3):
+        for _ in range(10):
+            images.append(render_snapshot(sample_variation(rng, k)))
+            labels.append(k)
+    data = ConditionalDataset("small", [_thin(t) for t in vision.grasp], "image", images=np.stack(images),
+                              image_labels=np.array(labels))
+    torch.manual_seed(0)
+    sk = train_conditional_skill(data, NCDSConfig(dim=6, hidden=(32,), anchor="target", epsilon=1.0),
+                                 TrainConfig(epochs=60, subsample=4, batch_size=64, progress=False), holdout=0.0)
+    losses = sk.metadata["loss_history"]
+    assert losses[-1] < 0.5 * losses[0]
+    assert (sk.classify(np.stack(images)).argmax(1) == np.array(labels)).mean() >= 0.9
+    nominal = render_snapshot(SceneVariation.nominal(1))
+    assert np.allclose(sk.velocity(sk.tasks[1].target, nominal)[:3], 0.0, atol=0.05)
+
+
+def _thin(task):
+    from ncds_drake.data.dataset import Dataset
+    keep = slice(None, 3)
+    return Dataset(task.name, task.positions[keep], task.velocities[keep], task.times[keep], task.target,
+                   task.units, task.orientation)
+
+
+def test_conditional_skill_file_kinds(tmp_path, target_skill):
+    assert isinstance(target_skill, ConditionalSkill)
+    assert target_skill.condition_config.kind == "vector"
+    assert len(lasa_target_conditioning().tasks) == target_skill.n_tasks
