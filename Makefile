@@ -41,7 +41,10 @@ demo: $(STAMP)
 	  --html $(DEMO)/joint_space.html --json $(DEMO)/joint_space.json
 	$(VENV)/bin/ncds-drake simulate --skill models/skills/reach.skill --scenario safety_region \
 	  --html $(DEMO)/safety_region.html --json $(DEMO)/safety_region.json
-	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html, safety_region.html for the replays)"
+	$(VENV)/bin/ncds-drake plot models/skills/lasa_target.skill --out $(DEMO)/lasa_target
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/vision_grasp.skill --drop models/skills/vision_drop.skill \
+	  --scenario vision_grasp --position 2 --html $(DEMO)/vision_grasp.html --json $(DEMO)/vision_grasp.json
+	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html, safety_region.html, vision_grasp.html for the replays)"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_speed.py
@@ -50,14 +53,21 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_latent.py
 	$(PY) benchmarks/bench_latent_sim.py
 	$(PY) benchmarks/bench_safety.py
+	$(PY) benchmarks/bench_conditional.py
 
 # The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
 # and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
-# skills, 2-D latent spaces.
+# skills, 2-D latent spaces; the conditional ones: LASA target and shape conditioning, and the
+# image-conditioned grasp and drop skills (target anchor, ε = 1: every start reaches x*(image)).
+# `python -m ncds_drake.systems.vision_set` regenerates their rendered set (models/demos).
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
 	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/pose.skill
 	$(VENV)/bin/ncds-drake train --data reach --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/reach.skill
+	$(VENV)/bin/ncds-drake train-conditional --data lasa-cond:target --anchor pinned --hidden 128,128 --subsample 8 --epochs 200 --out models/skills/lasa_target.skill
+	$(VENV)/bin/ncds-drake train-conditional --data lasa-cond:shape --anchor pinned --hidden 128,128 --subsample 8 --epochs 200 --out models/skills/lasa_shape.skill
+	for task in grasp drop; do $(VENV)/bin/ncds-drake train-conditional --data vision-grasp:$$task --anchor target --epsilon 1.0 \
+	  --hidden 128,128 --subsample 2 --epochs 200 --patience 200 --out models/skills/vision_$$task.skill || exit 1; done
 	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/panda_v.skill
 
 clean:

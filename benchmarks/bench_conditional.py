@@ -52,14 +52,16 @@ def target_generalisation(sk) -> tuple[list, dict]:
     for radius in (15.0, 20.0, 30.0, 40.0):
         for a in np.linspace(0, 2 * np.pi, 8, endpoint=False):
             cases.append((f"beyond r={radius:g}", (round(radius * np.cos(a), 2), round(radius * np.sin(a), 2))))
+    targets = np.array([t for _, t in cases], dtype=float)
+    n = len(x0)
+    starts = (x0[None] + targets[:, None]).reshape(-1, 2)           # every target's 7 starts in one batch
+    all_paths = sk.rollout(starts, HORIZON, np.repeat(targets, n, axis=0)).reshape(len(cases), n, HORIZON + 1, 2)
     rows = []
-    for kind, t in cases:
-        t = np.asarray(t, float)
-        paths = sk.rollout(x0 + t, HORIZON, t)
+    for (kind, _), t, paths in zip(cases, targets, all_paths):
         err = np.linalg.norm(paths[:, -1] - t, axis=1)
         demo = [p + t for p in base.positions]
         rows.append({"kind": kind, "target": t.tolist(), "end_error_mm": float(err.max()),
-                     "paper_dtwd_mm": float(np.mean([paper_dtwd(p, d) for p, d in zip(paths, demo)])),
+                     "paper_dtwd_mm": float(np.mean([paper_dtwd(p[::4], d[::4]) for p, d in zip(paths, demo)])),
                      "rate_max": max_rate(sk, paths[0, ::150], t)})
     summary = {}
     for kind in dict.fromkeys(r["kind"] for r in rows):
@@ -70,6 +72,28 @@ def target_generalisation(sk) -> tuple[list, dict]:
                          "paper_dtwd_mean_mm": float(np.mean([r["paper_dtwd_mm"] for r in rs])),
                          "rate_max": max(r["rate_max"] for r in rs)}
     return rows, summary
+
+
+def contraction_per_task(skills: dict, points: int = 400) -> list:
+    """Designed Ĵ and realized sym ∂f/∂x (largest eigenvalues) at random states in each
+    task's demo box (grown by half), every bundled conditional skill."""
+    from ncds_drake.metrics import enlarge
+    rows = []
+    rng = np.random.default_rng(1)
+    vision = load_vision_set()
+    for name, sk in skills.items():
+        for k, task in enumerate(sk.tasks):
+            lo, hi = enlarge(*task.bounds(), 0.5)
+            x = rng.uniform(lo, hi, (points, sk.dim))
+            cond = (vision.images[np.flatnonzero(vision.labels == k)[0]] if sk.condition_config.kind == "image"
+                    else sk.condition_of(k))
+            Jh = sk.jacobian_hat(x, cond)
+            J = sk.jacobian(x, cond)
+            realized = np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1))).max(axis=1)
+            rows.append({"skill": name, "task": sk.task_names[k],
+                         "designed_max": float(np.linalg.eigvalsh(0.5 * (Jh + Jh.transpose(0, 2, 1))).max()),
+                         "realized_max": float(realized.max()), "realized_share_nonneg": float((realized >= 0).mean())})
+    return rows
 
 
 def switched_rollout(sk, x0, first, second, steps_first: int, steps_second: int) -> np.ndarray:
@@ -149,10 +173,26 @@ def vision_runs(grasp, drop, runs: int, hold: str, duration: float) -> list:
         for seed in range(runs):
             r = run_vision_grasp(build_vision_grasp(grasp, drop, position=pos, seed=1000 * pos + seed,
                                                     duration=duration, hold=hold))
-            rows.append({k: r.get(k) for k in ("position", "reached_right_object", "went_to", "closest_to_object_mm",
+            rows.append({k: r.get(k) for k in ("position", "reached_right_object", "went_to", "grasp_error_mm",
                                                 "predicted_at_start", "probability_true_min", "grasp_seconds",
                                                 "drop_final_error_mm", "real_time_factor")})
             print(pos, seed, hold, rows[-1], flush=True)
+    return rows
+
+
+def swap_runs(grasp, runs: int) -> list:
+    """The object 'moved' mid-grasp (the image swapped for one of another position)."""
+    from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
+    rows = []
+    for hold in ("live", "first"):
+        for t_swap in (0.5, 1.5, 2.5):
+            for seed in range(runs):
+                a, b = seed % 3, (seed + 1 + seed // 3) % 3
+                r = run_vision_grasp(build_vision_grasp(grasp, position=a, seed=50 + seed, duration=8.0, hold=hold,
+                                                        swap=(t_swap, b)))
+                rows.append({"hold": hold, "swap_s": t_swap, "from": a, "to": b, "went_to": r["went_to"],
+                             "reached_new": r["reached_right_object"], "grasp_error_mm": r["grasp_error_mm"]})
+                print("swap", rows[-1], flush=True)
     return rows
 
 
@@ -216,7 +256,10 @@ def main() -> int:
     timing = loop_timing(grasp)
     first = vision_runs(grasp, drop, runs, "first", 10.0)
     live = vision_runs(grasp, None, runs, "live", 6.0)
-    results = {"generalisation": gen, "generalisation_rows": gen_rows, "switch": switch, "shapes": shapes,
+    swaps = swap_runs(grasp, 3 if quick else 6)
+    contraction = contraction_per_task({"lasa_target": target_sk, "lasa_shape": shape_sk, "vision_grasp": grasp,
+                                        "vision_drop": drop})
+    results = {"contraction": contraction, "swaps": swaps, "generalisation": gen, "generalisation_rows": gen_rows, "switch": switch, "shapes": shapes,
                "labels": labels, "timing": timing, "vision_first": first, "vision_live": live,
                "seconds": time.perf_counter() - started}
     (OUT / "results.json").write_text(json.dumps(results, indent=1))
@@ -257,19 +300,36 @@ def main() -> int:
             ok = sum(bool(r["reached_right_object"]) for r in rs)
             drops = [r["drop_final_error_mm"] for r in rs if r.get("drop_final_error_mm") is not None]
             vis_rows.append([name, pos, f"{ok}/{len(rs)}",
-                             f"{max(r['closest_to_object_mm'] for r in rs):.1f}",
+                             f"{max(r['grasp_error_mm'] for r in rs):.1f}",
                              f"{min(r['probability_true_min'] for r in rs):.3f}",
                              f"{max(drops):.1f}" if drops else "—",
                              f"{np.mean([r['real_time_factor'] for r in rs]):.2f}"])
-    body.append(table(["conditioning", "position", "reached the right object", "worst closest approach [mm]",
+    body.append(table(["conditioning", "position", "reached the right object", "worst grasp error [mm]",
                        "lowest p(true task) during the run", "drop: worst final error [mm]", "real-time factor"],
                       vis_rows))
+    body.append("\n## 5b. The object moved mid-grasp (the image swapped for one of another position)\n")
+    swap_rows = []
+    for hold in ("live", "first"):
+        for t_swap in (0.5, 1.5, 2.5):
+            rs = [r for r in swaps if r["hold"] == hold and r["swap_s"] == t_swap]
+            swap_rows.append([hold, f"{t_swap:g}", f"{sum(r['reached_new'] for r in rs)}/{len(rs)}",
+                              f"{sum(r['went_to'] == r['from'] for r in rs)}/{len(rs)}",
+                              f"{max(r['grasp_error_mm'] for r in rs):.1f}"])
+    body.append(table(["conditioning", "swap at [s]", "reached the moved object", "went to the old place",
+                       "worst error to the moved object [mm]"], swap_rows))
     body.append("\n## 6. The image loop (render + encode + field)\n")
     body.append(table(["render 64×64 [ms]", "encode [ms]", "field [ms]", "total [ms]", "loop rate [Hz]", "target"],
                       [[f"{timing['render_ms']:.2f}", f"{timing['encode_ms']:.2f}", f"{timing['field_ms']:.2f}",
                         f"{timing['total_ms']:.2f}", f"{timing['loop_hz']:.0f}", "≥ 30 Hz"]]))
     body.append(f"\nIn Drake, `vision_grasp` with live conditioning renders, encodes and evaluates every 1/30 s; "
                 f"its real-time factor is in table 5 (≥ 1 means the loop keeps 30 Hz in real time).\n"
+                "\n## 7. Contraction of the realized fields, per task\n\n"
+                + table(["skill", "task", "designed Ĵ: max eigenvalue (model units)", "realized sym ∂f/∂x: max eigenvalue",
+                         "share of points not contracting"],
+                        [[r["skill"], r["task"], f"{r['designed_max']:+.3g}", f"{r['realized_max']:+.3g}",
+                          f"{100 * r['realized_share_nonneg']:.1f}%"] for r in contraction])
+                + "\n\n400 random states per task in its demos' box grown by half; the designed bound is "
+                  "−ε by construction, the realized field is what the rollouts follow.\n"
                 f"\nTotal benchmark time {results['seconds'] / 60:.1f} min.")
     write_report("conditional", "Conditional NCDS: generalisation, condition changes, vision grasp", "\n".join(body))
     return 0

@@ -314,7 +314,7 @@ def _simulate_vision(a) -> int:
           f"{r['wall_seconds']:.1f} s (real-time factor {r['real_time_factor']:.2f}, camera + encoder + field "
           f"at {r['field_rate_hz']:g} Hz, condition {r['hold']})")
     print(f"  image → task {r['predicted_at_start']} at the start, {r['predicted_final']} at the end; the hand went "
-          f"to object {r['went_to']}, {r['closest_to_object_mm']:.1f} mm from its centre: "
+          f"to object {r['went_to']}, ending the grasp {r['grasp_error_mm']:.1f} mm from its centre: "
           f"{'reached the right object' if r['reached_right_object'] else 'MISSED'}")
     if "drop_final_error_mm" in r:
         print(f"  grasp reached at {r['grasp_seconds']:.2f} s, then dropped: {r['drop_final_error_mm']:.1f} mm from the drop pose")

@@ -38,6 +38,16 @@ class _BoundModel(nn.Module):
         self.register_buffer("x_star", None if x_star is None else x_star.detach().clone())
         self.config = model.config
 
+    def _with_condition(self, y):
+        return torch.cat([y, self.embedding.expand(len(y), -1)], dim=-1)
+
+    def jacobian_hat(self, y):
+        """The designed Ĵ([y, ϖ]) at this condition, (B, D, D)."""
+        return self.inner.field.jacobian_hat(self._with_condition(y))
+
+    def epsilon(self, y):
+        return self.inner.field.epsilon(self._with_condition(y))
+
     def forward(self, y, integrator=None, nodes=None):
         B = len(y)
         x_star = None if self.x_star is None else self.x_star.expand(B, -1)

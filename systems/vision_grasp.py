@@ -20,8 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.sensors import ImageRgba8U
 
 from ncds_drake.conditional_skill import ConditionalSkill
 from ncds_drake.errors import NCDSError
@@ -30,10 +32,10 @@ from ncds_drake.systems.panda import add_panda, add_table
 from ncds_drake.systems.pose import PoseMap, _add_pose_visualization, wire_pose_loop
 from ncds_drake.systems.run_loop import advance, publish_replay
 from ncds_drake.systems.station import TCP, solve_start
-from ncds_drake.systems.vision_scene import (OBJECT_CENTRE_Z, OBJECT_POSITIONS_W, SceneVariation, add_camera,
+from ncds_drake.systems.vision_scene import (OBJECT_CENTRE_Z, OBJECT_POSITIONS_W, OBJECT_SIZE, SceneVariation, add_camera,
                                              add_soft_object, sample_variation)
 
-GRASP_REACHED = 0.02      # "reached": the TCP within this of the object's centre, horizontally [m]
+GRASP_REACHED = OBJECT_SIZE[1]   # "reached": the TCP within the toy's smaller semi-axis (3 cm) of its centre, horizontally
 SPEED_SETTLED = 0.02      # PhaseSwitch: slower than this [m/s] …
 SWITCH_TOLERANCE = 0.01   # … and within this of the grasp equilibrium [m]
 START_JITTER = 0.02       # randomised runs: the start position is perturbed by up to this [m]
@@ -84,6 +86,34 @@ class PhaseSwitch(LeafSystem):
         output.SetFromVector((self._vd if dropping else self._vg).Eval(context))
 
 
+class ImageSwap(LeafSystem):
+    """The camera image until ``time``, then a fixed ``image`` (a photo of the object moved):
+    a condition changed mid-run (the paper's stated limitation), for a skill that reads
+    every frame (``hold="live"``).
+
+    .. pydrake_system::
+
+        name: ImageSwap
+        input_ports:
+        - camera_image
+        output_ports:
+        - image
+    """
+
+    def __init__(self, time: float, image: np.ndarray):
+        super().__init__()
+        H, W, _ = image.shape
+        self.time = float(time)
+        self._swapped = ImageRgba8U(W, H)
+        self._swapped.mutable_data[:, :, :3] = image
+        self._swapped.mutable_data[:, :, 3] = 255
+        self._in = self.DeclareAbstractInputPort("camera_image", AbstractValue.Make(ImageRgba8U(W, H)))
+        self.DeclareAbstractOutputPort("image", lambda: AbstractValue.Make(ImageRgba8U(W, H)), self._calc)
+
+    def _calc(self, context, output):
+        output.set_value(self._swapped if context.get_time() >= self.time else self._in.Eval(context))
+
+
 @dataclass
 class VisionStation:
     """A built vision_grasp station and what ``run_vision_grasp`` needs."""
@@ -100,6 +130,7 @@ class VisionStation:
     rates: dict
     loggers: dict = field(default_factory=dict)
     meshcat: object = None
+    swap: tuple | None = None           # (time, SceneVariation of the moved object)
 
 
 def check_vision_skill(skill, name: str) -> None:
@@ -113,10 +144,11 @@ def check_vision_skill(skill, name: str) -> None:
 def build_vision_grasp(grasp: ConditionalSkill, drop: ConditionalSkill | None = None, position: int = 0,
                        seed: int = 0, duration: float = 8.0, field_rate: float = 30.0, camera_rate: float = 30.0,
                        hold: str = "first", start_demo: int | None = None, meshcat=None,
-                       variation: SceneVariation | None = None) -> VisionStation:
+                       variation: SceneVariation | None = None, swap: tuple | None = None) -> VisionStation:
     """The Diagram for one randomised run: the object at ``position`` (0–2) with a variation
     sampled from ``seed`` (or ``variation``), the start posture of a random grasp demo (or
-    ``start_demo``) perturbed by up to ``START_JITTER``."""
+    ``start_demo``) perturbed by up to ``START_JITTER``. ``swap=(t, position_b)``: from time
+    t the skills see a photo of the object at ``position_b`` instead (``ImageSwap``)."""
     check_vision_skill(grasp, "grasp")
     if drop is not None:
         check_vision_skill(drop, "drop")
@@ -144,12 +176,22 @@ def build_vision_grasp(grasp: ConditionalSkill, drop: ConditionalSkill | None = 
     pose_map = PoseMap()
     q0 = solve_start(plant, pose_map.to_transform(x_start))
     camera = add_camera(builder, scene_graph, variation)   # renders when the skills read it (field_rate)
+    image = camera.color_image_output_port()
+    if swap is not None:
+        t_swap, position_b = float(swap[0]), int(swap[1])
+        if not 0 <= position_b < len(OBJECT_POSITIONS_W) or not t_swap > 0:
+            raise NCDSError(f"swap must be (time > 0, position 0..{len(OBJECT_POSITIONS_W) - 1}), got {swap}")
+        from ncds_drake.systems.vision_scene import render_snapshot
+        moved = sample_variation(rng, position_b)
+        swapper = builder.AddNamedSystem("image_swap", ImageSwap(t_swap, render_snapshot(moved, q0)))
+        builder.Connect(image, swapper.get_input_port())
+        image, swap = swapper.get_output_port(), (t_swap, moved)
 
     grasp_sys = builder.AddNamedSystem("grasp_skill", ConditionalSkillSystem(grasp, field_rate, hold))
-    builder.Connect(camera.color_image_output_port(), grasp_sys.GetInputPort("condition"))
+    builder.Connect(image, grasp_sys.GetInputPort("condition"))
     if drop is not None:
         drop_sys = builder.AddNamedSystem("drop_skill", ConditionalSkillSystem(drop, field_rate, "first"))
-        builder.Connect(camera.color_image_output_port(), drop_sys.GetInputPort("condition"))
+        builder.Connect(image, drop_sys.GetInputPort("condition"))
         switch = builder.AddNamedSystem("phase_switch", PhaseSwitch(6, 1.0 / field_rate))
         builder.Connect(grasp_sys.GetOutputPort("velocity"), switch.GetInputPort("grasp_velocity"))
         builder.Connect(grasp_sys.GetOutputPort("equilibrium"), switch.GetInputPort("grasp_equilibrium"))
@@ -167,18 +209,20 @@ def build_vision_grasp(grasp: ConditionalSkill, drop: ConditionalSkill | None = 
         _add_pose_visualization(builder, scene_graph, meshcat, grasp, pose_map)
     diagram = builder.Build()
     return VisionStation(diagram, plant, scene_graph, grasp, drop, variation, q0, x_start, float(duration),
-                         {"field": float(field_rate), "camera": float(camera_rate), "hold": hold}, loggers, meshcat)
+                         {"field": float(field_rate), "camera": float(camera_rate), "hold": hold}, loggers, meshcat,
+                         swap)
 
 
 def run_vision_grasp(station: VisionStation, duration: float | None = None, html=None) -> dict:
-    """Simulate one run and judge it: where the hand ended against where the object really
-    was, which object it went to, what the image encoder predicted, the real-time factor."""
+    """Simulate one run and judge it: where the grasp phase ended (the switch to the drop, or
+    the end of the run) against where the object really was, horizontally; which object
+    that is nearest to; what the image encoder predicted; the real-time factor."""
     duration = float(station.duration if duration is None else duration)
     context, wall = advance(station, duration)
     log_p = station.loggers["position"].FindLog(context)
     times, positions = log_p.sample_times(), log_p.data().T
     probs = station.loggers["task_probabilities"].FindLog(context).data().T
-    v = station.variation
+    v = station.variation if station.swap is None else station.swap[1]   # judged against where it is last
     objects = np.c_[OBJECT_POSITIONS_W, np.full(len(OBJECT_POSITIONS_W), OBJECT_CENTRE_Z)]
     objects[v.label, :2] = v.object_xy
     if station.drop is not None:
@@ -187,19 +231,19 @@ def run_vision_grasp(station: VisionStation, duration: float | None = None, html
         i_grasp = int(switched[0]) if len(switched) else len(times) - 1
     else:
         phase, i_grasp = None, len(times) - 1
-    reach = positions[: i_grasp + 1]
-    d_xy = np.linalg.norm(reach[:, None, :2] - objects[None, :, :2], axis=2)   # (T, 3)
-    best = int(np.argmin(d_xy.min(axis=0)))
-    closest = float(d_xy[:, v.label].min())
+    end = positions[i_grasp]                       # where the grasp phase ended
+    d_xy = np.linalg.norm(objects[:, :2] - end[:2], axis=1)
+    best = int(np.argmin(d_xy))
     result = {
         "scenario": "vision_grasp", "position": int(v.label), "object_xy": v.object_xy.tolist(),
         "duration": duration, "wall_seconds": wall, "real_time_factor": duration / wall,
         "field_rate_hz": station.rates["field"], "camera_rate_hz": station.rates["camera"],
         "hold": station.rates["hold"],
+        "swap": None if station.swap is None else {"time": station.swap[0], "to_position": int(v.label)},
         "predicted_at_start": int(np.argmax(probs[0])), "predicted_final": int(np.argmax(probs[-1])),
         "probability_true_min": float(probs[:, v.label].min()),
-        "closest_to_object_mm": 1e3 * closest, "went_to": best,
-        "reached_right_object": bool(best == v.label and closest < GRASP_REACHED),
+        "grasp_error_mm": 1e3 * float(d_xy[v.label]), "grasp_height_m": float(end[2]), "went_to": best,
+        "reached_right_object": bool(best == v.label and d_xy[v.label] < GRASP_REACHED),
         "grasp_seconds": float(times[i_grasp]) if phase is not None and phase.max() > 0 else None,
         "times": times.tolist(), "tcp_path": positions.tolist(),
     }

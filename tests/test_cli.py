@@ -83,3 +83,46 @@ def test_failed_run_never_overwrites_a_good_skill(tmp_path, line_skill_file):
     assert main(["train", "--data", "lasa:Line", "--out", str(good), *SMALL, "--lr", "1e12"]) == 1
     assert good.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.skill"]
+
+
+def test_conditional_end_to_end(tmp_path, capsys):
+    skill = tmp_path / "shape.skill"
+    assert main(["train-conditional", "--data", "lasa-cond:shape", "--anchor", "pinned", "--out", str(skill),
+                 *SMALL]) == 0
+    assert main(["evaluate", str(skill), "--task", "1", "--json", str(tmp_path / "e.json"), "--curves", "4",
+                 "--steps", "30"]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["dim"] == 2
+    assert main(["certify", str(skill), "--grid", "6", "--samples", "10"]) == 0
+    assert main(["plot", str(skill), "--out", str(tmp_path / "p")]) == 0
+    assert (tmp_path / "p" / "tasks.png").stat().st_size > 1000
+    assert main(["train-conditional", "--data", "lasa-cond:shape", "--condition", "label", "--anchor", "pinned",
+                 "--out", str(tmp_path / "label.skill"), *SMALL]) == 0
+    out = capsys.readouterr().out
+    assert "task 0 (Angle)" in out and "task 1 (Line)" in out and "2 tasks, label condition" in out
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["train-conditional", "--data", "lasa-cond:nothing"], "unknown conditional dataset"),
+    (["train-conditional", "--data", "lasa-cond:target", "--condition", "image"], "does not apply"),
+    (["train-conditional", "--data", "lasa-cond:target", "--backbone", "small-cnn"], "label or image"),
+    (["train-conditional", "--data", "lasa-cond:target", "--latent-dim", "1"], "latent space"),
+])
+def test_bad_conditional_input(tmp_path, capsys, argv, match):
+    assert main([*argv, "--out", str(tmp_path / "x.skill"), *SMALL]) == 1
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "x.skill").exists()
+
+
+def test_task_option_needs_a_conditional_skill(line_skill_file, capsys):
+    assert main(["evaluate", str(line_skill_file), "--task", "0"]) == 1
+    assert "--task is for conditional skills" in capsys.readouterr().err
+
+
+def test_simulate_vision_grasp(tmp_path, capsys):
+    from ncds_drake.systems.panda import models_dir
+    skills = models_dir() / "skills"
+    assert main(["simulate", "--scenario", "vision_grasp", "--skill", str(skills / "vision_grasp.skill"),
+                 "--position", "1", "--duration", "1.0", "--json", str(tmp_path / "v.json")]) == 0
+    r = json.loads((tmp_path / "v.json").read_text())
+    assert r["position"] == 1 and r["predicted_at_start"] == 1
+    assert "image → task 1" in capsys.readouterr().out

@@ -257,3 +257,16 @@ def translated_pose(pose):
     shift = np.zeros(pose.dim)
     shift[:3] = 0.5 * np.ptp(pose.stacked()[0][:, :3], axis=0)
     return translated(pose, pose.target + shift, "pose-moved")
+
+
+def test_backbones():
+    from ncds_drake.backbones import make_backbone
+    cnn = make_backbone("small-cnn")
+    assert not any(p.requires_grad for p in cnn.parameters()) and not cnn.training
+    again = make_backbone("small-cnn")                   # fixed by its seed: the same features
+    x = torch.rand(2, 3, 64, 64)
+    assert torch.equal(cnn(x), again(x)) and cnn(x).shape == (2, cnn.features)
+    with pytest.raises(NCDSError, match="torchvision"):    # not installed here, or no local weights
+        make_backbone("torchvision:resnet18")
+    with pytest.raises(NCDSError, match="unknown backbone"):
+        make_backbone("resnet18")

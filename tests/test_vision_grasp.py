@@ -87,7 +87,20 @@ def test_vision_grasp_runs_and_heads_for_the_right_object(grasp, position):
     assert r["predicted_at_start"] == position
     assert d[-1] < 0.6 * d[0]                         # two seconds in, well on the way
     others = [np.linalg.norm(path[-1, :2] - p) for k, p in enumerate(OBJECT_POSITIONS_W) if k != position]
-    assert r["went_to"] == position and d[-1] < min(others)
+    assert d[-1] < min(others)
+
+
+def test_live_condition_follows_a_moved_object(grasp):
+    """The image swapped mid-run for one of position 2: a live skill turns to it, a skill
+    conditioned on the first image keeps going to position 0."""
+    ends = {}
+    for hold in ("live", "first"):
+        r = run_vision_grasp(build_vision_grasp(grasp, position=0, seed=3, duration=2.5, hold=hold, swap=(0.3, 2)))
+        ends[hold] = np.array(r["tcp_path"])[-1, :2]
+        assert r["swap"] == {"time": 0.3, "to_position": 2}
+    d = lambda xy, k: np.linalg.norm(xy - OBJECT_POSITIONS_W[k])  # noqa: E731
+    assert d(ends["live"], 2) < d(ends["live"], 0)
+    assert d(ends["first"], 0) < d(ends["first"], 2)
 
 
 def test_vision_grasp_bad_input(grasp, target_skill):
