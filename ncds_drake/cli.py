@@ -353,6 +353,12 @@ def cmd_datasets(_a) -> int:
     print("                    state [p; Log R] in R⁶ (m, rad); default pose:Angle,Sine")
     print("  panda-v           Panda joint-space V drawings made with Drake's InverseKinematics (7-D, rad)")
     print("  reach             the Panda's hand reaching down to a grasp pose from 6 starts (6-D pose, m and rad)")
+    print("Conditional sets (ncds-drake train-conditional --data ...):")
+    print("  lasa-cond:shape         Angle (ϖ = 0) and Line (ϖ = 1), one network (paper Fig. conditional_toy_example a-b)")
+    print("  lasa-cond:target        Angle translated to a 3×3 grid of targets, ϖ = [x*, y*] in mm (c-d)")
+    print("  lasa-cond:shape-target  both: ϖ = [shape, x*, y*]")
+    print("  vision-grasp:grasp|drop Drake-rendered camera images (64×64) of a soft toy at 3 table positions, 50 each,")
+    print("                          with IK-made grasp / drop pose demos (6-D, m and rad); condition: the image")
     return 0
 
 
