@@ -254,7 +254,7 @@ def main() -> int:
     shapes = shape_reproduction(shape_sk)
     labels = image_labels(grasp)
     timing = loop_timing(grasp)
-    first = vision_runs(grasp, drop, runs, "first", 10.0)
+    first = vision_runs(grasp, drop, runs, "first", 12.0)
     live = vision_runs(grasp, None, runs, "live", 6.0)
     swaps = swap_runs(grasp, 3 if quick else 6)
     contraction = contraction_per_task({"lasa_target": target_sk, "lasa_shape": shape_sk, "vision_grasp": grasp,
@@ -267,7 +267,7 @@ def main() -> int:
     body = ["Bundled skills: `models/skills/lasa_target.skill` (Angle translated to a 3×3 grid of targets "
             "−10…10 mm, ϖ = [x*, y*], pinned anchor), `lasa_shape.skill` (Angle ϖ = 0, Line ϖ = 1), "
             "`vision_grasp.skill` / `vision_drop.skill` (6-D pose, image condition, small-cnn backbone frozen, "
-            "1000-node head, target anchor, ε = 1). "
+            "1000-node head, target anchor, ε = 0.3, demos without their slow first samples). "
             f"Rollouts: RK4, {HORIZON} steps of the demos' dt (≈ 9 s, twice a demonstration). "
             f"Figures: `docs/results/conditional/`.",
             "\n## 1. Target conditioning: between and beyond the trained targets\n",
@@ -294,7 +294,7 @@ def main() -> int:
             f"confusion (rows true, columns predicted) {labels['fresh_confusion']}.",
             "\n## 5. vision_grasp: randomised runs\n"]
     vis_rows = []
-    for name, rows in (("first image (default), grasp then drop, 10 s", first), ("live, every frame, grasp, 6 s", live)):
+    for name, rows in (("first image (default), grasp then drop, 12 s", first), ("live, every frame, grasp, 6 s", live)):
         for pos in range(3):
             rs = [r for r in rows if r["position"] == pos]
             ok = sum(bool(r["reached_right_object"]) for r in rs)

@@ -16,13 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ncds_drake.data.dataset import Dataset
+from ncds_drake.data.dataset import Dataset, preprocess
 from ncds_drake.data.lasa import load_lasa
 from ncds_drake.errors import NCDSError
 
 # The trained targets of the ``target`` set, LASA mm: a 3 × 3 grid.
 TARGET_GRID = tuple((float(x), float(y)) for y in (-10.0, 0.0, 10.0) for x in (-10.0, 0.0, 10.0))
 LASA_SETS = ("shape", "target", "shape-target")
+VISION_MIN_SPEED = 0.05   # vision demos: leading samples slower than this share of the peak speed are dropped
 
 
 @dataclass
@@ -136,7 +137,10 @@ def load_conditional(spec: str) -> ConditionalDataset:
     if kind == "vision-grasp" and rest in ("grasp", "drop"):
         from ncds_drake.data.vision import load_vision_set
         vision = load_vision_set()
-        tasks = vision.grasp if rest == "grasp" else vision.drop
+        # The paper's preprocessing: the demos start at rest (minimum jerk), and only the
+        # target may have zero velocity, so the slow first samples are dropped.
+        tasks = [preprocess(t, drop_first=0, min_speed=VISION_MIN_SPEED)
+                 for t in (vision.grasp if rest == "grasp" else vision.drop)]
         return ConditionalDataset(f"vision-grasp:{rest}", list(tasks), "image", images=vision.images,
                                   image_labels=vision.labels, task_names=[f"position {k}" for k in range(len(tasks))])
     raise NCDSError(f"unknown conditional dataset {spec!r}; expected 'lasa-cond:shape', 'lasa-cond:target', "
