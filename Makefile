@@ -58,7 +58,7 @@ bench: $(STAMP)
 # The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
 # and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
 # skills, 2-D latent spaces; the conditional ones: LASA target and shape conditioning, and the
-# image-conditioned grasp and drop skills (target anchor, ε = 0.3: every start reaches x*(image)).
+# image-conditioned grasp and drop skills (target anchor, ε = 1: every start reaches x*(image), and the realized field contracts).
 # `python -m ncds_drake.systems.vision_set` regenerates their rendered set (models/demos).
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
@@ -66,7 +66,7 @@ skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data reach --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/reach.skill
 	$(VENV)/bin/ncds-drake train-conditional --data lasa-cond:target --anchor pinned --hidden 128,128 --subsample 8 --epochs 200 --out models/skills/lasa_target.skill
 	$(VENV)/bin/ncds-drake train-conditional --data lasa-cond:shape --anchor pinned --hidden 128,128 --subsample 8 --epochs 200 --out models/skills/lasa_shape.skill
-	for task in grasp drop; do $(VENV)/bin/ncds-drake train-conditional --data vision-grasp:$$task --anchor target --epsilon 0.3 \
+	for task in grasp drop; do $(VENV)/bin/ncds-drake train-conditional --data vision-grasp:$$task --anchor target --epsilon 1.0 \
 	  --hidden 128,128 --subsample 2 --epochs 200 --patience 200 --out models/skills/vision_$$task.skill || exit 1; done
 	$(VENV)/bin/ncds-drake train --data panda-v --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/panda_v.skill
 

@@ -267,7 +267,7 @@ def main() -> int:
     body = ["Bundled skills: `models/skills/lasa_target.skill` (Angle translated to a 3×3 grid of targets "
             "−10…10 mm, ϖ = [x*, y*], pinned anchor), `lasa_shape.skill` (Angle ϖ = 0, Line ϖ = 1), "
             "`vision_grasp.skill` / `vision_drop.skill` (6-D pose, image condition, small-cnn backbone frozen, "
-            "1000-node head, target anchor, ε = 0.3, demos without their slow first samples). "
+            "1000-node head, target anchor, ε = 1, demos without their slow first samples). "
             f"Rollouts: RK4, {HORIZON} steps of the demos' dt (≈ 9 s, twice a demonstration). "
             f"Figures: `docs/results/conditional/`.",
             "\n## 1. Target conditioning: between and beyond the trained targets\n",
