@@ -16,6 +16,7 @@ measures where the hand goes, not a physical grasp.
 """
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
@@ -206,7 +207,9 @@ def build_vision_grasp(grasp: ConditionalSkill, drop: ConditionalSkill | None = 
     if drop is not None:
         loggers["phase"] = LogVectorOutput(switch.GetOutputPort("phase"), builder, 0.01)
     if meshcat is not None:
-        _add_pose_visualization(builder, scene_graph, meshcat, grasp, pose_map)
+        # every task's grasp demos, and the grasp point of the position the toy is really at
+        shown = SimpleNamespace(dataset=grasp.dataset, target=grasp.tasks[int(position)].target)
+        _add_pose_visualization(builder, scene_graph, meshcat, shown, pose_map)
     diagram = builder.Build()
     return VisionStation(diagram, plant, scene_graph, grasp, drop, variation, q0, x_start, float(duration),
                          {"field": float(field_rate), "camera": float(camera_rate), "hold": hold}, loggers, meshcat,

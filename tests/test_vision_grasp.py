@@ -165,3 +165,12 @@ def test_conditional_skill_file_kinds(tmp_path, target_skill):
     assert isinstance(target_skill, ConditionalSkill)
     assert target_skill.condition_config.kind == "vector"
     assert len(lasa_target_conditioning().tasks) == target_skill.n_tasks
+
+
+def test_vision_grasp_replay(grasp, tmp_path):
+    """With Meshcat: the demos and the true position's grasp point are drawn, the replay is written."""
+    from pydrake.geometry import Meshcat
+    drop = Skill.load(SKILLS / "vision_drop.skill")
+    station = build_vision_grasp(grasp, drop, position=1, seed=0, duration=0.5, meshcat=Meshcat(port=0))
+    r = run_vision_grasp(station, html=tmp_path / "v.html")
+    assert (tmp_path / "v.html").stat().st_size > 10000 and r["predicted_at_start"] == 1
