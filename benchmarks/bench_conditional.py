@@ -144,7 +144,6 @@ def shape_reproduction(sk) -> list:
 
 def image_labels(grasp) -> dict:
     from ncds_drake.systems.vision_scene import render_snapshot, sample_variation
-    from ncds_drake.systems.vision_set import make_demos  # noqa: F401  (same start postures as the set)
     vision = load_vision_set()
     held = np.array(grasp.metadata["heldout_indices"])
     pred = grasp.classify(vision.images[held]).argmax(1)
@@ -321,8 +320,8 @@ def main() -> int:
     body.append(table(["render 64×64 [ms]", "encode [ms]", "field [ms]", "total [ms]", "loop rate [Hz]", "target"],
                       [[f"{timing['render_ms']:.2f}", f"{timing['encode_ms']:.2f}", f"{timing['field_ms']:.2f}",
                         f"{timing['total_ms']:.2f}", f"{timing['loop_hz']:.0f}", "≥ 30 Hz"]]))
-    body.append(f"\nIn Drake, `vision_grasp` with live conditioning renders, encodes and evaluates every 1/30 s; "
-                f"its real-time factor is in table 5 (≥ 1 means the loop keeps 30 Hz in real time).\n"
+    body.append("\nIn Drake, `vision_grasp` with live conditioning renders, encodes and evaluates every 1/30 s; "
+                "its real-time factor is in table 5 (≥ 1 means the loop keeps 30 Hz in real time).\n"
                 "\n## 7. Contraction of the realized fields, per task\n\n"
                 + table(["skill", "task", "designed Ĵ: max eigenvalue (model units)", "realized sym ∂f/∂x: max eigenvalue",
                          "share of points not contracting"],

@@ -199,7 +199,7 @@ def cmd_plot(a) -> int:
                           columns=min(3, len(tasks)), caption=f"{skill.metadata.get('dataset')}: one network, "
                           "the field at each task's condition"))
     print(plot_loss(first, out / "loss.png"))
-    print(f"(--task K plots one task's field and contraction in full)")
+    print("(--task K plots one task's field and contraction in full)")
     return 0
 
 
@@ -402,10 +402,8 @@ def _add_model_arguments(t, N, T) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from ncds_drake.audit import AuditConfig
-    from ncds_drake.contraction import ACTIVATIONS
     from ncds_drake.evaluation import EvalConfig
-    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS, NCDSConfig as N
-    from ncds_drake.regularisation import REGULARISERS
+    from ncds_drake.ncds import NCDSConfig as N
     from ncds_drake.train import TrainConfig as T
 
     p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")

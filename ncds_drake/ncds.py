@@ -163,11 +163,11 @@ class NCDS(nn.Module):
         B = len(x)
         x_star = self.target.expand(B, -1) if target is None else target
         x0 = x_star if c.anchor == "target" else x_star + (self.x0 - self.target)
-        apply = self._jacobian_vector
-        if condition is not None:
-            def apply(points, v):  # [c(t), ϖ]: the rows are node-major, so row r has ϖ[r mod B]
-                rep = condition.repeat(len(points) // len(condition), 1)
-                return self._jacobian_vector(torch.cat([points, rep], dim=-1), v)
+        def apply(points, v):  # [c(t), ϖ]: the rows are node-major, so row r has ϖ[r mod B]
+            if condition is None:
+                return self._jacobian_vector(points, v)
+            rep = condition.repeat(len(points) // len(condition), 1)
+            return self._jacobian_vector(torch.cat([points, rep], dim=-1), v)
         if c.anchor == "pinned":  # F(x*(ϖ)) rides along in the same batched call
             both = line_integral(apply, torch.cat([x0, x0]), torch.cat([x, x_star]), nodes or c.nodes,
                                  integrator or c.integrator, c.rtol, c.atol)

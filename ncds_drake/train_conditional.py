@@ -93,7 +93,7 @@ def train_conditional_skill(data: ConditionalDataset, model_config: NCDSConfig |
     x = to_t(scaling.to_model(np.concatenate(xs)))
     xdot = to_t(np.concatenate(xdots) / scaling.scale)
     task = torch.as_tensor(np.concatenate(tasks), dtype=torch.long)
-    raw, pick_images, held = None, None, None
+    raw, held = None, None
     if data.kind == "vector":
         raw = to_t(data.conditions)[task]
     elif data.kind == "image":

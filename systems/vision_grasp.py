@@ -32,7 +32,7 @@ from ncds_drake.systems.conditional_system import ConditionalSkillSystem
 from ncds_drake.systems.panda import add_panda, add_table
 from ncds_drake.systems.pose import PoseMap, _add_pose_visualization, wire_pose_loop
 from ncds_drake.systems.run_loop import advance, publish_replay
-from ncds_drake.systems.station import TCP, solve_start
+from ncds_drake.systems.station import solve_start
 from ncds_drake.systems.vision_scene import (OBJECT_CENTRE_Z, OBJECT_POSITIONS_W, OBJECT_SIZE, SceneVariation, add_camera,
                                              add_soft_object, sample_variation)
 
