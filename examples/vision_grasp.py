@@ -16,10 +16,9 @@ import json
 
 import torch
 from _common import SKILLS
-from pydrake.geometry import Meshcat
 
 from ncds_drake.skill import Skill
-from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
+from ncds_drake.systems.vision_grasp import simulate_vision_grasp
 
 SUMMARY = ("position", "predicted_at_start", "went_to", "grasp_error_mm", "reached_right_object",
            "grasp_seconds", "drop_final_error_mm", "real_time_factor", "hold")
@@ -39,10 +38,8 @@ def main() -> list:
     grasp, drop = Skill.load(a.grasp), (Skill.load(a.drop) if a.drop else None)
     results = []
     for position in ([a.position] if a.position is not None else [0, 1, 2]):
-        viewer = Meshcat() if a.html else None
-        station = build_vision_grasp(grasp, drop, position=position, seed=a.seed, duration=a.duration,
-                                     hold=a.hold, meshcat=viewer)
-        r = run_vision_grasp(station, html=a.html)
+        r = simulate_vision_grasp(grasp, drop, html=a.html, position=position, seed=a.seed,
+                                  duration=a.duration, hold=a.hold)
         results.append({k: r.get(k) for k in SUMMARY})
     print(json.dumps(results, indent=1))
     return results

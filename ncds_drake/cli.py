@@ -300,16 +300,12 @@ def cmd_simulate(a) -> int:
 
 
 def _simulate_vision(a) -> int:
-    from pydrake.geometry import Meshcat
-
     from ncds_drake.skill import Skill
-    from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
+    from ncds_drake.systems.vision_grasp import simulate_vision_grasp
 
-    viewer = Meshcat() if (a.meshcat or a.html) else None
     drop = Skill.load(a.drop) if a.drop else None
-    station = build_vision_grasp(Skill.load(a.skill), drop, position=a.position, seed=a.seed,
-                                 duration=a.duration or 10.0, hold=a.hold, meshcat=viewer)
-    r = run_vision_grasp(station, html=a.html)
+    r = simulate_vision_grasp(Skill.load(a.skill), drop, meshcat=a.meshcat, html=a.html, position=a.position,
+                              seed=a.seed, duration=a.duration or 10.0, hold=a.hold)
     print(f"vision_grasp: object at position {r['position']}, {r['duration']:.1f} s simulated in "
           f"{r['wall_seconds']:.1f} s (real-time factor {r['real_time_factor']:.2f}, camera + encoder + field "
           f"at {r['field_rate_hz']:g} Hz, condition {r['hold']})")
@@ -318,8 +314,8 @@ def _simulate_vision(a) -> int:
           f"{'reached the right object' if r['reached_right_object'] else 'MISSED'}")
     if "drop_final_error_mm" in r:
         print(f"  grasp reached at {r['grasp_seconds']:.2f} s, then dropped: {r['drop_final_error_mm']:.1f} mm from the drop pose")
-    if viewer is not None:
-        print(f"Meshcat: {viewer.web_url()}")
+    if "meshcat_url" in r:
+        print(f"Meshcat: {r['meshcat_url']}")
     if a.html:
         print(f"  replay: {r['html']}")
     if a.json:

@@ -27,7 +27,6 @@ which ``ncds_drake.data.robot.load_panda_v`` reads without pydrake.
 """
 
 import argparse
-import io
 import sys
 
 import numpy as np
@@ -38,7 +37,7 @@ from pydrake.solvers import Solve
 
 from ncds_drake.data.robot import FORMAT, VERSION, default_path
 from ncds_drake.errors import NCDSError
-from ncds_drake.files import atomic_write
+from ncds_drake.files import write_npz
 from ncds_drake.systems.panda import ARM_JOINTS, HOME_Q, TCP_FRAME, add_panda, add_table
 
 DRAWING_HEIGHT = 0.03        # TCP above the table top [m]
@@ -242,11 +241,7 @@ def make_panda_v(n_demos: int = 7, samples: int = 200, seed: int = 0) -> dict:
 
 def save_panda_v(data: dict, path=None):
     """Write ``data`` (from :func:`make_panda_v`) as a compressed npz, atomically."""
-    def write(f):
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **data)
-        f.write(buffer.getvalue())
-    return atomic_write(default_path() if path is None else path, write, binary=True)
+    return write_npz(default_path() if path is None else path, data)
 
 
 def main(argv=None) -> int:

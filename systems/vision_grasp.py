@@ -255,3 +255,15 @@ def run_vision_grasp(station: VisionStation, duration: float | None = None, html
         result["drop_final_error_mm"] = 1e3 * float(np.linalg.norm(positions[-1] - drop_W))
     result.update(publish_replay(station.meshcat, times, positions, html))
     return result
+
+
+def simulate_vision_grasp(grasp: ConditionalSkill, drop: ConditionalSkill | None = None, meshcat: bool = False,
+                          html=None, **options) -> dict:
+    """Build and run one ``vision_grasp`` run (``options``: those of :func:`build_vision_grasp`);
+    Meshcat is started when asked for or when a replay ``html`` file is wanted."""
+    from pydrake.geometry import Meshcat
+    viewer = Meshcat() if (meshcat or html) else None
+    result = run_vision_grasp(build_vision_grasp(grasp, drop, meshcat=viewer, **options), html=html)
+    if viewer is not None:
+        result["meshcat_url"] = viewer.web_url()
+    return result

@@ -32,7 +32,6 @@ without pydrake by ``ncds_drake.data.vision.load_vision_set``.
 """
 
 import argparse
-import io
 import sys
 import time
 
@@ -44,7 +43,7 @@ from pydrake.solvers import Solve
 
 from ncds_drake.data.vision import FORMAT, VERSION, default_path
 from ncds_drake.errors import NCDSError
-from ncds_drake.files import atomic_write
+from ncds_drake.files import write_npz
 from ncds_drake.lie import so3_exp, so3_log
 from ncds_drake.systems.demonstrations import ORIENTATION_TOLERANCE, POSITION_TOLERANCE, PandaIK
 from ncds_drake.systems.panda import HOME_Q
@@ -289,11 +288,7 @@ def make_vision_set(per_position: int = SNAPSHOTS, samples: int = SAMPLES, seed:
 
 def save_vision_set(data: dict, path=None):
     """Write ``data`` (from :func:`make_vision_set`) as a compressed npz, atomically."""
-    def write(f):
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **data)
-        f.write(buffer.getvalue())
-    return atomic_write(default_path() if path is None else path, write, binary=True)
+    return write_npz(default_path() if path is None else path, data)
 
 
 def main(argv=None) -> int:

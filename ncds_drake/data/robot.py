@@ -13,6 +13,7 @@ import numpy as np
 
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.errors import NCDSError
+from ncds_drake.files import read_npz
 
 FORMAT = "ncds-drake-panda-v"
 VERSION = 1
@@ -32,17 +33,7 @@ def _error(path, reason: str) -> NCDSError:
 def read_panda_v(path=None) -> dict:
     """The npz's arrays, checked for shape and consistency (NCDSError naming the file)."""
     path = Path(default_path() if path is None else path)
-    if not path.is_file():
-        raise _error(path, "no such dataset file")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            d = {key: npz[key] for key in npz.files}
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-        raise _error(path, f"not a readable npz file (truncated or corrupt: {type(exc).__name__})") from None
-    if str(d.get("format", "")) != FORMAT:
-        raise _error(path, f"not a Panda V dataset (format {FORMAT!r} expected)")
-    if int(d.get("version", -1)) != VERSION:
-        raise _error(path, f"dataset version {d.get('version')} is not the supported version {VERSION}")
+    d = read_npz(path, FORMAT, VERSION, "Panda V dataset", _error)
     for key, ndim in _ARRAYS.items():
         if key not in d or d[key].ndim != ndim:
             raise _error(path, f"array {key!r} is missing or not {ndim}-D")

@@ -19,6 +19,7 @@ import numpy as np
 
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.errors import NCDSError
+from ncds_drake.files import read_npz
 
 FORMAT = "ncds-drake-vision-grasp"
 VERSION = 1
@@ -54,17 +55,7 @@ def _check_demos(path, d: dict, task: str, n_tasks: int) -> None:
 def read_vision_set(path=None) -> dict:
     """The npz's arrays, checked for format, version, shapes and finiteness (NCDSError naming the file)."""
     path = Path(default_path() if path is None else path)
-    if not path.is_file():
-        raise _error(path, "no such vision set file")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            d = {key: npz[key] for key in npz.files}
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-        raise _error(path, f"not a readable npz file (truncated or corrupt: {type(exc).__name__})") from None
-    if str(d.get("format", "")) != FORMAT:
-        raise _error(path, f"not a vision grasp set (format {FORMAT!r} expected)")
-    if int(d.get("version", -1)) != VERSION:
-        raise _error(path, f"vision set version {d.get('version')} is not the supported version {VERSION}")
+    d = read_npz(path, FORMAT, VERSION, "vision grasp set", _error, "vision set")
     required = ["images", "labels", "object_xy", "object_yaw", "colours", "positions_W", "grasp_targets",
                 "drop_target", "camera_X_WC", "camera_fov_y"] + [f"{task}_{key}" for task in TASKS
                                                                  for key in _DEMO_KEYS]
