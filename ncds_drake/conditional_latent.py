@@ -92,8 +92,7 @@ def train_conditional_latent_skill(data: ConditionalDataset, latent_dim: int, mo
                                    train_config: TrainConfig | None = None, vae_train: TrainConfig | None = None,
                                    vae_options: dict | None = None, equilibrium: str | None = None):
     """Train the VAE on all tasks, encode each, and one conditional NCDS on the codes."""
-    from ncds_drake.latent import check_first_cover, fit_normalisation
-    from ncds_drake.train import train_vae
+    from ncds_drake.train import fit_latent_vae
     from ncds_drake.train_conditional import default_equilibrium, train_conditional_skill
     equilibrium = equilibrium or default_equilibrium(data)
     if equilibrium == "condition":
@@ -102,12 +101,7 @@ def train_conditional_latent_skill(data: ConditionalDataset, latent_dim: int, mo
     started = time.perf_counter()
     cfg = train_config or TrainConfig()
     combined = data.combined()
-    x, _ = combined.stacked()
-    check_first_cover(x, combined.orientation)
-    center, scale = fit_normalisation(x, combined.orientation)
-    vae_config = VAEConfig(dim=data.dim, latent_dim=latent_dim, orientation=combined.orientation,
-                           center=center, scale=scale, **(vae_options or {}))
-    vae, vae_history = train_vae(combined, vae_config, vae_train or cfg)
+    vae, vae_history = fit_latent_vae(combined, latent_dim, vae_train or cfg, vae_options)
     codes = ConditionalDataset(f"latent:{data.name}", [latent_dataset(vae, t) for t in data.tasks], data.kind,
                                data.conditions, data.task_names, data.images, data.image_labels)
     mcfg = model_config or NCDSConfig(dim=latent_dim)

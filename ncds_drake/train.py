@@ -174,21 +174,27 @@ def train_vae(dataset: Dataset, vae_config, cfg: TrainConfig):
     return vae.eval(), history
 
 
-def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: NCDSConfig | None = None,
-                       train_config: TrainConfig | None = None, vae_train: TrainConfig | None = None,
-                       vae_options: dict | None = None, transition_rate: float | None = None):
-    """Latent NCDS (paper Algorithm Training): train the VAE, encode the demonstrations,
-    estimate latent velocities, train an NCDS (any variant ``model_config`` names) on them."""
+def fit_latent_vae(dataset: Dataset, latent_dim: int, cfg: TrainConfig, vae_options: dict | None = None):
+    """Check the first cover, fit the VAE's normalisation and train it on ``dataset``:
+    (vae, history), the first steps of every latent skill."""
     from ncds_drake.latent import VAEConfig, check_first_cover, fit_normalisation
-    from ncds_drake.latent_skill import LatentSkill, default_transition_rate, latent_dataset
-    started = time.perf_counter()
-    cfg = train_config or TrainConfig()
     x, _ = dataset.stacked()
     check_first_cover(x, dataset.orientation)
     center, scale = fit_normalisation(x, dataset.orientation)
     vae_config = VAEConfig(dim=dataset.dim, latent_dim=latent_dim, orientation=dataset.orientation,
                            center=center, scale=scale, **(vae_options or {}))
-    vae, vae_history = train_vae(dataset, vae_config, vae_train or cfg)
+    return train_vae(dataset, vae_config, cfg)
+
+
+def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: NCDSConfig | None = None,
+                       train_config: TrainConfig | None = None, vae_train: TrainConfig | None = None,
+                       vae_options: dict | None = None, transition_rate: float | None = None):
+    """Latent NCDS (paper Algorithm Training): train the VAE, encode the demonstrations,
+    estimate latent velocities, train an NCDS (any variant ``model_config`` names) on them."""
+    from ncds_drake.latent_skill import LatentSkill, default_transition_rate, latent_dataset
+    started = time.perf_counter()
+    cfg = train_config or TrainConfig()
+    vae, vae_history = fit_latent_vae(dataset, latent_dim, vae_train or cfg, vae_options)
     zs = latent_dataset(vae, dataset)
     mcfg = model_config or NCDSConfig(dim=latent_dim)
     latent = train_skill(zs, mcfg if mcfg.dim == latent_dim else NCDSConfig(**{**asdict(mcfg), "dim": latent_dim}), cfg)
