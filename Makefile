@@ -59,7 +59,7 @@ bench: $(STAMP)
 # and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
 # skills, 2-D latent spaces; the conditional ones: LASA target and shape conditioning, and the
 # image-conditioned grasp and drop skills (target anchor, ε = 1: every start reaches x*(image), and the realized field contracts).
-# `python -m ncds_drake.systems.vision_set` regenerates their rendered set (models/demos).
+# `python -m ncds_drake.systems.generators.vision_set` regenerates their rendered set (models/demos).
 skill: $(STAMP)
 	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
 	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/pose.skill

@@ -19,17 +19,18 @@ import numpy as np
 
 from _common import DOCS, table, write_report
 from ncds_drake.data import load_lasa
-from ncds_drake.evaluation import accuracy, extent
-from ncds_drake.metrics import enlarge, grid_points
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.evaluation.evaluate import accuracy, extent
+from ncds_drake.evaluation.metrics import enlarge, grid_points
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 SHAPES = ["Angle", "Sine", "Sharpc", "Line", "Multi_Models_1"]
 
 
 def run_one(shape: str, anchor: str, seed: int) -> dict:
     ds = load_lasa(shape)
-    skill = train_skill(ds, NCDSConfig(dim=2, anchor=anchor), TrainConfig(seed=seed, progress=False))
+    skill = train_skill(ds, FieldConfig(dim=2, anchor=anchor), TrainConfig(seed=seed, progress=False))
     acc = accuracy(skill)
     starts = grid_points(*enlarge(*ds.bounds(), 0.5), 100)
     end = np.linalg.norm(skill.rollout(starts, 2000, dt=0.05)[:, -1] - skill.target, axis=1)

@@ -25,12 +25,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import table, write_report  # noqa: E402
 
-from ncds_drake.conditional_plots import plot_conditional_toy_example, plot_target_generalisation  # noqa: E402
+from ncds_drake.plots.conditional import plot_conditional_toy_example, plot_target_generalisation  # noqa: E402
 from ncds_drake.data.conditional import TARGET_GRID  # noqa: E402
 from ncds_drake.data.vision import load_vision_set  # noqa: E402
-from ncds_drake.metrics import paper_dtwd  # noqa: E402
-from ncds_drake.skill import Skill  # noqa: E402
-from ncds_drake.systems.panda import models_dir  # noqa: E402
+from ncds_drake.evaluation.metrics import paper_dtwd  # noqa: E402
+from ncds_drake.skills.plain import Skill  # noqa: E402
+from ncds_drake.systems.stations.panda import models_dir  # noqa: E402
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "conditional"
 SKILLS = models_dir() / "skills"
@@ -77,7 +77,7 @@ def target_generalisation(sk) -> tuple[list, dict]:
 def contraction_per_task(skills: dict, points: int = 400) -> list:
     """Designed Ĵ and realized sym ∂f/∂x (largest eigenvalues) at random states in each
     task's demo box (grown by half), every bundled conditional skill."""
-    from ncds_drake.metrics import enlarge
+    from ncds_drake.evaluation.metrics import enlarge
     rows = []
     rng = np.random.default_rng(1)
     vision = load_vision_set()
@@ -143,7 +143,7 @@ def shape_reproduction(sk) -> list:
 
 
 def image_labels(grasp) -> dict:
-    from ncds_drake.systems.vision_scene import render_snapshot, sample_variation
+    from ncds_drake.systems.stations.vision_scene import render_snapshot, sample_variation
     vision = load_vision_set()
     held = np.array(grasp.metadata["heldout_indices"])
     pred = grasp.classify(vision.images[held]).argmax(1)
@@ -202,8 +202,8 @@ def loop_timing(grasp, repeats: int = 200) -> dict:
     from pydrake.systems.framework import DiagramBuilder
 
     from ncds_drake.systems.conditional_system import rgb_of
-    from ncds_drake.systems.panda import HOME_Q, add_panda, add_table
-    from ncds_drake.systems.vision_scene import SceneVariation, add_camera, add_soft_object
+    from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table
+    from ncds_drake.systems.stations.vision_scene import SceneVariation, add_camera, add_soft_object
     builder = DiagramBuilder()
     plant, sg = AddMultibodyPlantSceneGraph(builder, 1e-3)
     add_panda(plant, Parser(plant))

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from _common import table, write_report
-from ncds_drake.skill import Skill
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.joint_station import build_joint_station, run_joint
 from ncds_drake.systems.pose import build_pose_station, run_pose
 from ncds_drake.systems.simulate import LATENT_FIELD_RATE

@@ -35,10 +35,10 @@ import numpy as np
 import torch
 
 from _common import machine, table, write_report
-from ncds_drake import safety_plots as sp
-from ncds_drake.riemann import GaussianObstacle, fit_decoder_variance, geodesic
-from ncds_drake.safety import Guide, SafetyConfig, SafetyField
-from ncds_drake.skill import Skill
+from ncds_drake.plots import safety as sp
+from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance, geodesic
+from ncds_drake.safety.field import Guide, SafetyConfig, SafetyField
+from ncds_drake.skills.plain import Skill
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results" / "safety"
@@ -277,7 +277,7 @@ def diagnose(field, off_field, code: np.ndarray, entered: bool) -> dict:
     where f ∥ −n), and β = (1 − λ_n) exp(−(‖G_O f‖/‖f‖)²/2w_β²) (β ≈ |f_τ|/|f| with t against
     f_τ: the tangential field cancels the flow's own sliding, a balance point). One row at a
     time (the compiled fields know batch size 1 from their check)."""
-    from ncds_drake.safety import xi
+    from ncds_drake.safety.field import xi
     z = torch.as_tensor(code[None], dtype=field.skill.dtype)
     with torch.no_grad():
         S, grad = field.distance_and_gradient(z)

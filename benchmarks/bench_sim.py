@@ -21,7 +21,7 @@ import numpy as np
 
 from _common import table, write_report
 from ncds_drake.errors import NCDSError
-from ncds_drake.skill import Skill
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.scenario import load_scenario
 from ncds_drake.systems.simulate import run
 from ncds_drake.systems.station import build_station

@@ -16,10 +16,11 @@ import torch
 
 from _common import table, write_report
 from ncds_drake.data import load_lasa
-from ncds_drake.evaluation import EvalConfig, grid_curves
+from ncds_drake.evaluation.evaluate import EvalConfig, grid_curves
 from ncds_drake.experiments.timing import per_call_ms
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 
 def per_call(fn, repeats: int) -> float:
@@ -34,7 +35,7 @@ def main():
     a = p.parse_args()
 
     ds = load_lasa("Angle")
-    skill = train_skill(ds, NCDSConfig(dim=2, hidden=(500, 500)),
+    skill = train_skill(ds, FieldConfig(dim=2, hidden=(500, 500)),
                         TrainConfig(epochs=20, subsample=8, progress=False))
     rng = np.random.default_rng(0)
     lo, hi = ds.bounds()

@@ -40,13 +40,14 @@ def write_json(data: dict, path) -> None:
 
 def cmd_train(a) -> int:
     from ncds_drake.data import load_dataset
-    from ncds_drake.ncds import NCDSConfig
-    from ncds_drake.train import TrainConfig, train_skill
+    from ncds_drake.fields.config import FieldConfig
+    from ncds_drake.training.loop import TrainConfig
+    from ncds_drake.training.plain import train_skill
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
     if a.latent_dim and not 1 <= a.latent_dim < dataset.dim:
         raise NCDSError(f"--latent-dim must satisfy 1 <= d < D = {dataset.dim} for {a.data}, got {a.latent_dim}")
-    mcfg = NCDSConfig(dim=a.latent_dim or dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+    mcfg = FieldConfig(dim=a.latent_dim or dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
                       regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
                       epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
@@ -54,7 +55,7 @@ def cmd_train(a) -> int:
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
                        progress=not a.quiet)
     if a.latent_dim:
-        from ncds_drake.train import train_latent_skill
+        from ncds_drake.training.latent import train_latent_skill
         vcfg = TrainConfig(epochs=a.vae_epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=200,
                            max_time=a.max_time, device=a.device, subsample=2, progress=not a.quiet)
         skill = train_latent_skill(dataset, a.latent_dim, mcfg, tcfg, vae_train=vcfg,
@@ -75,24 +76,22 @@ def cmd_train(a) -> int:
 
 
 def _tasks(skill, task):
-    """[(label, skill)]: a conditional skill bound to each task (or only ``task``), else itself."""
-    if not hasattr(skill, "bind"):
+    """[(label, skill)]: a task-conditional skill bound to each task (or only ``task``), else itself."""
+    if not skill.is_conditional or skill.kind == "modulated":
         if task is not None:
-            raise NCDSError("--task is for conditional skills; this one is not conditional")
-        return [(None, skill)]
+            raise NCDSError(f"--task is for task-conditional skills; this one is a {skill.kind} skill")
+        return [(None, skill.bind(None))]
     n = len(skill.tasks)
     if task is not None and not 0 <= task < n:
         raise NCDSError(f"--task must be in 0..{n - 1} for this skill, got {task}")
-    conditional = skill.latent if hasattr(skill, "latent") else skill
-    names = conditional.task_names
-    return [(f"task {k} ({names[k]})", skill.bind(conditional.condition_of(k)))
+    return [(f"task {k} ({skill.task_names[k]})", skill.bind(skill.condition_of(k)))
             for k in (range(n) if task is None else [task])]
 
 
 def _per_task(a, run) -> int:
     """Run ``run(a_k, skill_k)`` per task of a conditional skill (JSON files get a suffix)."""
-    from ncds_drake.skill import Skill
-    tasks = _tasks(Skill.load(a.skill), a.task)
+    from ncds_drake.skills import load_skill
+    tasks = _tasks(load_skill(a.skill), a.task)
     for k, (label, skill) in enumerate(tasks):
         if label is not None:
             print(f"{label}:")
@@ -110,9 +109,9 @@ def cmd_evaluate(a) -> int:
 
 
 def _evaluate(a, skill) -> int:
-    from ncds_drake.evaluation import EvalConfig, evaluate, evaluate_latent
+    from ncds_drake.evaluation.evaluate import EvalConfig, evaluate, evaluate_latent
 
-    if hasattr(skill, "latent"):
+    if skill.is_latent:
         return _evaluate_latent(a, evaluate_latent(skill, EvalConfig(curves=a.curves, steps=a.steps)))
     result = evaluate(skill, EvalConfig(curves=a.curves, steps=a.steps))
     acc, c = result["accuracy"], result["contraction"]
@@ -152,9 +151,9 @@ def cmd_certify(a) -> int:
 
 
 def _certify(a, skill) -> int:
-    from ncds_drake.audit import AuditConfig, audit_skill
+    from ncds_drake.evaluation.audit import AuditConfig, audit_skill
 
-    if hasattr(skill, "latent"):
+    if skill.is_latent:
         print(f"{a.skill}: a latent skill; auditing its latent field ż = f(z) (d={skill.latent_dim}). "
               "The decoded field contracts in the pullback of this metric by the chart Φ.")
         skill = skill.latent
@@ -181,16 +180,16 @@ def _certify(a, skill) -> int:
 
 
 def cmd_plot(a) -> int:
-    from ncds_drake.plots import plot_fields, plot_loss
-    from ncds_drake.skill import Skill
+    from ncds_drake.plots.fields import plot_fields, plot_loss
+    from ncds_drake.skills import load_skill
 
-    skill = Skill.load(a.skill)
+    skill = load_skill(a.skill)
     tasks, out = _tasks(skill, a.task), Path(a.out)
     if len(tasks) == 1:
         return _plot(a, tasks[0][1], out)
     # A conditional skill: every task's field in one figure (planar), or the latent plots per task.
     first = tasks[0][1]
-    if hasattr(first, "latent"):
+    if first.is_latent:
         for k, (_label, s) in enumerate(tasks):
             _plot(a, s, out / f"task{k}")
         return 0
@@ -204,8 +203,8 @@ def cmd_plot(a) -> int:
 
 
 def _plot(a, skill, out) -> int:
-    from ncds_drake.plots import plot_contraction, plot_field, plot_latent, plot_loss
-    if hasattr(skill, "latent"):
+    from ncds_drake.plots.fields import plot_contraction, plot_field, plot_latent, plot_loss
+    if skill.is_latent:
         print(plot_latent(skill, out / "latent.png"))
         if skill.latent_dim != 2:
             return 0
@@ -218,9 +217,9 @@ def _plot(a, skill, out) -> int:
 
 
 def _configs(a, dim: int):
-    from ncds_drake.ncds import NCDSConfig
-    from ncds_drake.train import TrainConfig
-    mcfg = NCDSConfig(dim=dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+    from ncds_drake.fields.config import FieldConfig
+    from ncds_drake.training.loop import TrainConfig
+    mcfg = FieldConfig(dim=dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
                       regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
                       epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
@@ -231,7 +230,7 @@ def _configs(a, dim: int):
 
 def cmd_train_conditional(a) -> int:
     from ncds_drake.data.conditional import ConditionalDataset, load_conditional
-    from ncds_drake.train_conditional import default_condition, train_conditional_skill
+    from ncds_drake.training.conditional import default_condition, train_conditional_skill
 
     data = load_conditional(a.data)
     if a.condition == "label" and data.kind == "vector":
@@ -244,7 +243,7 @@ def cmd_train_conditional(a) -> int:
         raise NCDSError(f"--embedding/--backbone/--head-hidden are for label or image conditions, not {a.data}")
     mcfg, tcfg = _configs(a, a.latent_dim or data.dim)
     if a.latent_dim:
-        from ncds_drake.conditional_latent import train_conditional_latent_skill
+        from ncds_drake.training.conditional import train_conditional_latent_skill
         vcfg = _configs(a, a.latent_dim)[1]
         vcfg.epochs, vcfg.subsample, vcfg.patience = a.vae_epochs, 2, 200
         skill = train_conditional_latent_skill(data, a.latent_dim, mcfg, tcfg, vae_train=vcfg,
@@ -263,64 +262,63 @@ def cmd_train_conditional(a) -> int:
 
 
 def cmd_simulate(a) -> int:
+    import dataclasses
+
     import torch
 
-    from ncds_drake.skill import Skill
-    from ncds_drake.systems.simulate import simulate
+    from ncds_drake.skills import load_skill
+    from ncds_drake.systems.stations.scenario import load_scenario
+    from ncds_drake.systems.stations.simulate import simulate
 
     # The Drake loop queries one state at a time: on 2 cores two torch threads made one
     # modulated latent update 332 ms instead of 13.6 ms (safety_region, measured).
     torch.set_num_threads(1)
-    if a.scenario == "vision_grasp":
-        return _simulate_vision(a)
-    result = simulate(Skill.load(a.skill), a.scenario, a.duration, html=a.html, meshcat=a.meshcat)
-    if "meshcat_url" in result:
-        print(f"Meshcat: {result['meshcat_url']}")
-    print(f"{result['scenario']}: {result['duration']:.1f} s simulated in {result['wall_seconds']:.1f} s "
-          f"(real-time factor {result['real_time_factor']:.2f})")
-    if "final_error_mm" in result:
-        print(f"  final error {result['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
-              f"(paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
-    if "final_orientation_error_deg" in result:
-        print(f"  final error {result['final_position_error_mm']:.2f} mm and {result['final_orientation_error_deg']:.2f}° "
-              f"from the target pose; TCP path vs demo (paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
-    if "final_joint_error_rad" in result:
-        print(f"  final error {result['final_joint_error_rad']:.4f} rad in joint space, {result['final_tcp_error_mm']:.2f} mm "
-              f"at the TCP; TCP path vs demo (paper 'DTWD') {result['path_paper_dtwd_mm']:.1f} mm")
-    if "manifold_distance_max" in result:
-        print(f"  distance to the decoder's manifold ‖z_e‖: up to {result['manifold_distance_max']:.3g}, "
-              f"final {result['manifold_distance_final']:.3g} (flow units)")
-    if result.get("min_clearance_m") is not None:
-        print(f"  minimum obstacle clearance {1e3 * result['min_clearance_m']:.1f} mm")
-    if a.html:
-        print(f"  replay: {result['html']}")
-    if a.json:
-        write_json(result, a.json)
-    return 0
-
-
-def _simulate_vision(a) -> int:
-    from ncds_drake.skill import Skill
-    from ncds_drake.systems.vision_grasp import simulate_vision_grasp
-
-    drop = Skill.load(a.drop) if a.drop else None
-    r = simulate_vision_grasp(Skill.load(a.skill), drop, meshcat=a.meshcat, html=a.html, position=a.position,
-                              seed=a.seed, duration=a.duration or 10.0, hold=a.hold)
-    print(f"vision_grasp: object at position {r['position']}, {r['duration']:.1f} s simulated in "
-          f"{r['wall_seconds']:.1f} s (real-time factor {r['real_time_factor']:.2f}, camera + encoder + field "
-          f"at {r['field_rate_hz']:g} Hz, condition {r['hold']})")
-    print(f"  image → task {r['predicted_at_start']} at the start, {r['predicted_final']} at the end; the hand went "
-          f"to object {r['went_to']}, ending the grasp {r['grasp_error_mm']:.1f} mm from its centre: "
-          f"{'reached the right object' if r['reached_right_object'] else 'MISSED'}")
-    if "drop_final_error_mm" in r:
-        print(f"  grasp reached at {r['grasp_seconds']:.2f} s, then dropped: {r['drop_final_error_mm']:.1f} mm from the drop pose")
-    if "meshcat_url" in r:
-        print(f"Meshcat: {r['meshcat_url']}")
-    if a.html:
-        print(f"  replay: {r['html']}")
+    scenario = load_scenario(a.scenario)
+    vision_options = {k: v for k, v in (("position", a.position), ("seed", a.seed), ("hold", a.hold)) if v is not None}
+    if scenario.vision is not None and vision_options:
+        scenario = dataclasses.replace(scenario, vision=dataclasses.replace(scenario.vision, **vision_options))
+    elif vision_options:
+        raise NCDSError(f"--position/--seed/--hold are for a vision scenario; {scenario.name!r} has no camera")
+    drop = load_skill(a.drop) if a.drop else None
+    if drop is not None and scenario.vision is None:
+        raise NCDSError(f"--drop is for a vision scenario; {scenario.name!r} has no camera")
+    r = simulate(scenario, load_skill(a.skill), a.duration, html=a.html, meshcat=a.meshcat, drop=drop)
+    print_run(r)
     if a.json:
         write_json(r, a.json)
     return 0
+
+
+def print_run(r: dict) -> None:
+    """The lines a simulation's result deserves, by what it measured."""
+    if "meshcat_url" in r:
+        print(f"Meshcat: {r['meshcat_url']}")
+    print(f"{r['scenario']}: {r['duration']:.1f} s simulated in {r['wall_seconds']:.1f} s "
+          f"(real-time factor {r['real_time_factor']:.2f}; the {r['kind']} skill at {r['field_rate_hz']:g} Hz)")
+    if "final_error_mm" in r:
+        print(f"  final error {r['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
+              f"(paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
+    if "predicted_at_start" in r:
+        print(f"  image → task {r['predicted_at_start']} at the start, {r['predicted_final']} at the end (condition "
+              f"{r['hold']}); the hand went to object {r['went_to']}, ending the grasp {r['grasp_error_mm']:.1f} mm "
+              f"from the toy at position {r['position']}: "
+              f"{'reached the right object' if r['reached_right_object'] else 'MISSED'}")
+        if "drop_final_error_mm" in r:
+            print(f"  grasp reached at {r['grasp_seconds']:.2f} s, then dropped: {r['drop_final_error_mm']:.1f} mm "
+                  "from the drop pose")
+    elif "final_orientation_error_deg" in r:
+        print(f"  final error {r['final_position_error_mm']:.2f} mm and {r['final_orientation_error_deg']:.2f}° "
+              f"from the target pose; TCP path vs demo (paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
+    if "final_joint_error_rad" in r:
+        print(f"  final error {r['final_joint_error_rad']:.4f} rad in joint space, {r['final_tcp_error_mm']:.2f} mm "
+              f"at the TCP; TCP path vs demo (paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
+    if "manifold_distance_max" in r:
+        print(f"  distance to the decoder's manifold ‖z_e‖: up to {r['manifold_distance_max']:.3g}, "
+              f"final {r['manifold_distance_final']:.3g} (flow units)")
+    if r.get("min_clearance_m") is not None:
+        print(f"  minimum obstacle clearance {1e3 * r['min_clearance_m']:.1f} mm")
+    if "html" in r:
+        print(f"  replay: {r['html']}")
 
 
 def cmd_experiment(a) -> int:
@@ -360,9 +358,9 @@ def cmd_datasets(_a) -> int:
 
 def _add_model_arguments(t, N, T) -> None:
     """The NCDS and training options ``train`` and ``train-conditional`` share."""
-    from ncds_drake.contraction import ACTIVATIONS
-    from ncds_drake.ncds import ANCHORS, JACOBIANS, MODELS
-    from ncds_drake.regularisation import REGULARISERS
+    from ncds_drake.fields.config import ANCHORS, JACOBIANS, MODELS
+    from ncds_drake.fields.contraction import ACTIVATIONS
+    from ncds_drake.fields.regularisation import REGULARISERS
     t.add_argument("--hidden", type=_hidden, default=_default(N, "hidden"),
                    help="hidden layer widths, comma-separated (default %(default)s)")
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
@@ -397,10 +395,10 @@ def _add_model_arguments(t, N, T) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ncds_drake.audit import AuditConfig
-    from ncds_drake.evaluation import EvalConfig
-    from ncds_drake.ncds import NCDSConfig as N
-    from ncds_drake.train import TrainConfig as T
+    from ncds_drake.evaluation.audit import AuditConfig
+    from ncds_drake.evaluation.evaluate import EvalConfig
+    from ncds_drake.fields.config import FieldConfig as N
+    from ncds_drake.training.loop import TrainConfig as T
 
     p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -470,15 +468,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--skill", required=True, help="a skill file: planar (D=2) for the drawing scenarios, "
                                                   "6-D pose for full_pose, 7-D joint for joint_space")
     s.add_argument("--scenario", default="draw_lasa",
-                   help="draw_lasa, push_recovery, obstacle (planar; or a scenario YAML file), "
-                        "full_pose, joint_space or safety_region (6-D pose latent skill), "
-                        "vision_grasp (image-conditioned grasp skill, --drop for the drop skill)")
+                   help="a bundled scenario (models/scenarios: draw_lasa, push_recovery, obstacle for planar skills; "
+                        "full_pose, safety_region for 6-D pose skills; joint_space for 7-D joint skills; "
+                        "vision_grasp for image-conditioned pose skills) or your own scenario YAML file")
     s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-    s.add_argument("--drop", help="vision_grasp: the image-conditioned drop skill, run once the grasp is reached")
-    s.add_argument("--position", type=int, default=0, help="vision_grasp: where the object lies, 0-2 (default 0)")
-    s.add_argument("--seed", type=int, default=0, help="vision_grasp: seed of the scene variation and start")
-    s.add_argument("--hold", default="first", choices=["first", "live"],
-                   help="vision_grasp: condition on the first image (the paper's, default) or on every frame")
+    s.add_argument("--drop", help="vision scenarios: the image-conditioned drop skill, run once the grasp is reached "
+                                  "(default: the scenario's)")
+    s.add_argument("--position", type=int, help="vision scenarios: where the toy lies, 0-2 (default: the scenario's)")
+    s.add_argument("--seed", type=int, help="vision scenarios: seed of the scene variation and start")
+    s.add_argument("--hold", choices=["first", "live"],
+                   help="vision scenarios: condition on the first image (the paper's) or on every frame")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
@@ -507,11 +506,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_variance(a) -> int:
-    from ncds_drake.latent_skill import LatentSkill
-    from ncds_drake.riemann import fit_decoder_variance
-    from ncds_drake.skill import Skill
-    skill = Skill.load(a.skill)
-    if not isinstance(skill, LatentSkill):
+    from ncds_drake.safety.riemann import fit_decoder_variance
+    from ncds_drake.skills import load_skill
+    skill = load_skill(a.skill)
+    if skill.kind != "latent":
         raise NCDSError(f"{a.skill} is not a latent skill; a decoder variance only exists for latent skills "
                         "(train with --latent-dim)")
     skill.variance = fit_decoder_variance(skill, centres=a.centres, bandwidth=a.bandwidth)

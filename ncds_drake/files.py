@@ -4,7 +4,7 @@ and never replaces a good file with a broken one."""
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, IO
+from typing import IO, Callable
 
 
 def atomic_write(path, write: Callable[[IO], None], binary: bool = False) -> Path:

@@ -1,18 +1,44 @@
-"""The Drake layer of ncds-drake (imported as ``ncds_drake.systems``).
+"""The Drake layer of ncds-drake (imported as ``ncds_drake.systems``): the only package that
+imports pydrake. Its systems take a skill (``ncds_drake.skills.SkillBase``), never raw
+networks.
 
-This is the only package that imports pydrake. Its systems take a
-:class:`ncds_drake.skill.Skill`, never raw networks:
-
-- ``VelocityFieldSystem`` (field_system.py): the skill's field, zero-order hold at 200 Hz;
-- ``LatentSkillSystem`` (latent_system.py): a latent skill, encode → latent field → decoded
-  velocity, with the latent state and the distance to the decoder's manifold as outputs;
-- ``ModulationSystem`` (modulation_system.py): Huber et al.'s obstacle modulation;
-- ``EndEffectorState`` / ``EndEffectorCommand`` (end_effector.py): measured TCP → skill
-  state, skill velocity → desired TCP velocity and pose, through a ``TableMap``;
-- ``CartesianImpedanceController`` (controller.py), ``PushSource`` (perturbation.py);
-- ``build_station`` (station.py) from a ``Scenario`` (scenario.py, YAML in
-  models/scenarios), ``run`` (simulate.py), Meshcat drawing and replay (visualization.py);
-- the ``full_pose`` scenario (pose.py: pose state Log map, spatial velocity command) and the
-  ``joint_space`` scenario (joint_control.py: inverse-dynamics velocity control;
-  joint_station.py), and the IK-made Panda V demonstrations (demonstrations.py).
+- ``skill_system(skill, rate)``: the LeafSystem of any skill kind, ``state`` → ``velocity``
+  (``VelocityFieldSystem``, ``LatentSkillSystem``, ``ConditionalSkillSystem``,
+  ``ModulatedSkillSystem``); ``RiemannianModulationSystem`` and ``ModulationSystem`` for
+  obstacle modulation on their own;
+- between robot and skill: ``TcpPose``, ``EndEffectorState`` / ``EndEffectorCommand``
+  (planar, through a ``TableMap``), ``PoseState`` / ``PoseCommand`` (6-D pose, ``PoseMap``),
+  ``JointState``; ``CartesianImpedanceController``, ``JointVelocityController``;
+  ``PushSource``, ``PhaseSwitch``, ``ImageSwap``;
+- stations (``ncds_drake.systems.stations``): ``Scenario`` / ``load_scenario`` (YAML in
+  models/scenarios), ``build_station``, ``add_skill_chain``, ``simulate``.
 """
+
+from ncds_drake.systems.conditional_system import ConditionalSkillSystem
+from ncds_drake.systems.controller import CartesianImpedanceController, ImpedanceGains
+from ncds_drake.systems.end_effector import EndEffectorCommand, EndEffectorState
+from ncds_drake.systems.field_system import VelocityFieldSystem
+from ncds_drake.systems.image_swap import ImageSwap
+from ncds_drake.systems.joint import JointState
+from ncds_drake.systems.joint_control import JointVelocityController, JointVelocityGains
+from ncds_drake.systems.latent_system import LatentSkillSystem
+from ncds_drake.systems.modulation_system import ModulationSystem
+from ncds_drake.systems.perturbation import PushSource
+from ncds_drake.systems.phase_switch import PhaseSwitch
+from ncds_drake.systems.pose import PoseCommand, PoseMap, PoseState
+from ncds_drake.systems.safety_system import ModulatedSkillSystem, RiemannianModulationSystem
+from ncds_drake.systems.skill_base import SkillSystem
+from ncds_drake.systems.skill_system import skill_system
+from ncds_drake.systems.stations.chain import add_skill_chain
+from ncds_drake.systems.stations.scenario import Scenario, load_scenario, scenario_names
+from ncds_drake.systems.stations.simulate import simulate
+from ncds_drake.systems.stations.station import Station, build_station
+from ncds_drake.systems.table_map import TableMap
+from ncds_drake.systems.tcp import TcpPose
+
+__all__ = ["CartesianImpedanceController", "ConditionalSkillSystem", "EndEffectorCommand", "EndEffectorState",
+           "ImageSwap", "ImpedanceGains", "JointState", "JointVelocityController", "JointVelocityGains",
+           "LatentSkillSystem", "ModulatedSkillSystem", "ModulationSystem", "PhaseSwitch", "PoseCommand", "PoseMap",
+           "PoseState", "PushSource", "RiemannianModulationSystem", "Scenario", "SkillSystem", "Station", "TableMap",
+           "TcpPose", "VelocityFieldSystem", "add_skill_chain", "build_station", "load_scenario", "scenario_names",
+           "simulate", "skill_system"]

@@ -2,17 +2,18 @@
 
 The condition port carries the raw task variable: a vector (R entries), a task label
 (1 entry, an integer value) or, for an image-conditioned skill, the camera's RGBA image
-(``ImageRgba8U``, e.g. an ``RgbdSensor``'s ``color_image``), which is encoded by the
-skill's frozen backbone and trained head every period (paper Fig. architecture, block C).
+(``ImageRgba8U``, e.g. an ``RgbdSensor``'s ``color_image``), encoded by the skill's frozen
+backbone and trained head (paper Fig. architecture, block C).
 """
 
 import numpy as np
+import torch
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
-from ncds_drake.conditional_skill import ConditionalSkill
 from ncds_drake.errors import NCDSError
+from ncds_drake.fields.conditions import Encoded
+from ncds_drake.systems.skill_base import SkillSystem
 
 HOLDS = ("live", "first")
 
@@ -22,8 +23,8 @@ def rgb_of(image: ImageRgba8U) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(image.data)[..., :3])
 
 
-class ConditionalSkillSystem(LeafSystem):
-    """ẋ = f(x; ϖ) of a :class:`~ncds_drake.conditional_skill.ConditionalSkill`, every 1/rate s.
+class ConditionalSkillSystem(SkillSystem):
+    """ẋ = f(x; ϖ) of a conditional (or conditional latent) skill, every 1/rate seconds.
 
     .. pydrake_system::
 
@@ -33,44 +34,41 @@ class ConditionalSkillSystem(LeafSystem):
         - condition
         output_ports:
         - velocity
+        - update_seconds
         - task_probabilities
         - equilibrium
 
     ``state`` (D) is the measured skill state; ``condition`` is a vector port (R, or 1 for a
     label) or an abstract ``ImageRgba8U`` port for an image skill. Each period the condition
-    is encoded (``hold="live"``) or only the first one is (``hold="first"``: the paper's
-    "conditioned on the initial image"), and the velocity (D) is held (zero-order hold).
-    ``task_probabilities`` (K, or 0 for a vector condition) are the encoder's class
-    probabilities and ``equilibrium`` (D) is x*(ϖ), the target the field goes to.
+    is encoded (``hold="live"``), or only at t = 0 (``hold="first"``: the paper's
+    "conditioned on the initial image"); the encoding (embedding ϖ and x*) is discrete state,
+    so the held condition lives in the Context. ``task_probabilities`` (K, or 1 for a vector
+    condition) are the encoder's class probabilities and ``equilibrium`` (D) is x*(ϖ), the
+    target the field goes to.
     """
 
-    def __init__(self, skill: ConditionalSkill, rate: float = 30.0, hold: str = "live"):
-        super().__init__()
-        if not isinstance(skill, ConditionalSkill):
-            raise NCDSError(f"ConditionalSkillSystem needs a ConditionalSkill, got {type(skill).__name__}; "
-                            "use VelocityFieldSystem for an unconditional skill")
-        if not (np.isfinite(rate) and rate > 0):
-            raise NCDSError(f"field rate must be a positive number of Hz, got {rate}")
+    def __init__(self, skill, rate: float = 30.0, hold: str = "first"):
+        if not skill.is_conditional or not hasattr(skill, "encode_condition"):
+            raise NCDSError(f"ConditionalSkillSystem needs a conditional skill, got a {skill.kind} skill; "
+                            "use skill_system(skill) for any kind")
         if hold not in HOLDS:
             raise NCDSError(f"hold must be one of {HOLDS}, got {hold!r}")
-        self.skill, self.rate, self.hold = skill, float(rate), hold
+        super().__init__(skill, rate)
+        self.hold = hold
         cc = skill.condition_config
-        D = skill.dim
         self._kind = cc.kind
-        self._state = self.DeclareVectorInputPort("state", D)
         if cc.kind == "image":
             H, W, _ = cc.image_shape
             self._condition = self.DeclareAbstractInputPort("condition", AbstractValue.Make(ImageRgba8U(W, H)))
         else:
             self._condition = self.DeclareVectorInputPort("condition", cc.size if cc.kind == "vector" else 1)
         K = 0 if cc.kind == "vector" else cc.size
-        self._velocity = self.DeclareDiscreteState(D)
+        self._common = skill.equilibrium_rule == "common"
+        self._embedding = self.DeclareDiscreteState(cc.out_dim)
+        self._x_star = self.DeclareDiscreteState(skill.dim)       # model units (unused for a common target)
         self._probabilities = self.DeclareDiscreteState(max(K, 1))
-        self._equilibrium = self.DeclareDiscreteState(D)
-        self._cached = None           # (raw condition key, encoded, x*)
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / self.rate, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self.DeclareStateOutputPort("velocity", self._velocity)
+        self._equilibrium = self.DeclareDiscreteState(skill.dim)
+        self.declare_updates()
         self.DeclareStateOutputPort("task_probabilities", self._probabilities)
         self.DeclareStateOutputPort("equilibrium", self._equilibrium)
 
@@ -82,28 +80,22 @@ class ConditionalSkillSystem(LeafSystem):
         value = self._condition.Eval(context)
         return value if self._kind == "vector" else value[0]
 
-    def _encoded(self, context):
-        if self.hold == "first" and self._cached is not None and context.get_time() > 0:
-            return self._cached[1:]
-        raw = self._raw_condition(context)
-        key = None if self._kind == "image" else np.asarray(raw, dtype=np.float64).tobytes()
-        if key is None or self._cached is None or self._cached[0] != key:
-            self._cached = (key, *self.skill.encode(raw))
-        return self._cached[1:]
-
-    def _update(self, context, discrete_state):
-        try:
-            encoded, x_star = self._encoded(context)
-            x = self._state.Eval(context)
-            v = self.skill.velocity_at(x, encoded, x_star)
-            if not np.all(np.isfinite(v)):
-                raise NCDSError("the velocity is not finite")
-        except NCDSError as exc:
-            raise RuntimeError(f"ConditionalSkillSystem at t={context.get_time():.3f} s: {exc}") from None
+    def query(self, context, x: torch.Tensor) -> dict:
         sk = self.skill
-        target = sk.scaling.from_model((sk.model.field.target if x_star is None else x_star[0]).double().numpy())
-        p = encoded.weights()
-        discrete_state.get_mutable_vector(self._velocity).SetFromVector(v)
-        discrete_state.get_mutable_vector(self._equilibrium).SetFromVector(target)
-        if p is not None:
-            discrete_state.get_mutable_vector(self._probabilities).SetFromVector(p[0].double().numpy())
+        if self.hold == "live" or context.get_time() == 0.0:
+            encoded, x_star = sk.encode_condition(self._raw_condition(context))
+            p = encoded.weights()
+            out = {self._embedding: encoded.embedding[0].double().numpy(),
+                   self._equilibrium: sk.equilibrium_of(x_star)}
+            if x_star is not None:
+                out[self._x_star] = x_star[0].double().numpy()
+            if p is not None:
+                out[self._probabilities] = p[0].double().numpy()
+        else:
+            held = np.array(context.get_discrete_state(self._embedding).value())
+            encoded = Encoded(torch.from_numpy(held).to(sk.dtype)[None])
+            x_star = None if self._common else \
+                torch.from_numpy(np.array(context.get_discrete_state(self._x_star).value())).to(sk.dtype)[None]
+            out = {}
+        out[self._velocity] = sk.velocity_at(x[0].double().numpy(), encoded, x_star)
+        return out

@@ -36,13 +36,12 @@ reflected rotor inertia of the drives and treats the PD-held fingers as locked).
 from dataclasses import dataclass, fields
 
 import numpy as np
-
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from .panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
-from .torque_command import TorqueCommandSystem
+from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
+from ncds_drake.systems.torque_command import TorqueCommandSystem
 
 
 @dataclass(frozen=True)

@@ -9,42 +9,28 @@ from ncds_drake.systems.table_map import TableMap
 
 
 class EndEffectorState(LeafSystem):
-    """The measured tool-centre-point position, as the skill's state.
+    """The measured tool-centre-point position, as a planar skill's state.
 
     .. pydrake_system::
 
         name: EndEffectorState
         input_ports:
-        - plant_state
+        - tcp_pose
         output_ports:
         - state
-        - position
 
-    ``plant_state`` is the plant's [q; v]; ``state`` (2) is p_WE projected onto the table
-    plane in the skill's units (``TableMap.to_skill``); ``position`` (3) is p_WE in metres.
+    ``tcp_pose`` is X_WE (``TcpPose``); ``state`` (2) is p_WE projected onto the table
+    plane in the skill's units (``TableMap.to_skill``).
     """
 
-    def __init__(self, plant, table_map: TableMap, frame_name: str = "panda_tcp"):
+    def __init__(self, table_map: TableMap):
         super().__init__()
-        self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
-        self._frame_E = plant.GetFrameByName(frame_name)
         self.table_map = table_map
-        self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
-        self.DeclareVectorOutputPort("state", 2, self._calc_state,
-                                     prerequisites_of_calc={self._x.ticket()})
-        self.DeclareVectorOutputPort("position", 3, self._calc_position,
-                                     prerequisites_of_calc={self._x.ticket()})
-
-    def _p_WE(self, context) -> np.ndarray:
-        self._plant.SetPositionsAndVelocities(self._plant_context, self._x.Eval(context))
-        return self._frame_E.CalcPoseInWorld(self._plant_context).translation()
+        self._X = self.DeclareAbstractInputPort("tcp_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorOutputPort("state", 2, self._calc_state, prerequisites_of_calc={self._X.ticket()})
 
     def _calc_state(self, context, output):
-        output.SetFromVector(self.table_map.to_skill(self._p_WE(context)))
-
-    def _calc_position(self, context, output):
-        output.SetFromVector(self._p_WE(context))
+        output.SetFromVector(self.table_map.to_skill(self._X.Eval(context).translation()))
 
 
 class EndEffectorCommand(LeafSystem):

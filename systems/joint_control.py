@@ -23,9 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ncds_drake.errors import NCDSError
-
-from .panda import ARM_JOINTS, FINGER_JOINTS
-from .torque_command import TorqueCommandSystem
+from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS
+from ncds_drake.systems.torque_command import TorqueCommandSystem
 
 
 @dataclass(frozen=True)

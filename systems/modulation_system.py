@@ -4,7 +4,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.modulation import as_obstacles, modulate
+from ncds_drake.safety.modulation import as_obstacles, modulate
 from ncds_drake.validate import positive, positive_int
 
 

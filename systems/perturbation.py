@@ -1,7 +1,6 @@
 """Scripted disturbances: a constant push on one body for a time window."""
 
 import numpy as np
-
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce

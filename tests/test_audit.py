@@ -3,9 +3,10 @@
 import numpy as np
 import torch
 
-from ncds_drake.audit import AuditConfig, audit_field, audit_skill
-from ncds_drake.ncds import NCDS, NCDSConfig
-from ncds_drake.jacobian import jacobian_of
+from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill
+from ncds_drake.fields.ncds import NCDS
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.jacobian import jacobian_of
 
 FAST = AuditConfig(grid=21, samples=300)
 
@@ -31,7 +32,7 @@ def test_clean_audit_says_it_is_not_a_proof():
 def test_audit_finds_expansion_of_an_untrained_ncds():
     """The DESIGN.md probe: Ĵ is negative definite, yet the realized field expands."""
     torch.manual_seed(0)
-    model = NCDS(NCDSConfig(dim=2, hidden=(100, 100), anchor="target")).double()
+    model = NCDS(FieldConfig(dim=2, hidden=(100, 100), anchor="target")).double()
     with torch.no_grad():
         for p in model.jacobian_net.parameters():
             p.mul_(3.0)

@@ -3,16 +3,17 @@
 import numpy as np
 import pytest
 
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.skill import Skill
-from ncds_drake.train import TrainConfig, demo_segments, train_skill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.plain import Skill
+from ncds_drake.training.loop import TrainConfig, demo_segments
+from ncds_drake.training.plain import train_skill
 
 from conftest import SMALL_MODEL, SMALL_TRAIN
 
 
 @pytest.mark.parametrize("kw", [dict(model="mlp"), dict(model="node"), dict(jacobian="unconstrained")])
 def test_baseline_trains_saves_and_rolls_out(line_data, tmp_path, kw):
-    skill = train_skill(line_data, NCDSConfig(dim=2, **SMALL_MODEL, **kw), TrainConfig(**{**SMALL_TRAIN, "epochs": 6}))
+    skill = train_skill(line_data, FieldConfig(dim=2, **SMALL_MODEL, **kw), TrainConfig(**{**SMALL_TRAIN, "epochs": 6}))
     losses = skill.metadata["loss_history"]
     assert losses[-1] < losses[0]
     loaded = Skill.load(skill.save(tmp_path / "b.skill"))

@@ -5,13 +5,14 @@ import pytest
 import torch
 from hypothesis import given, settings, strategies as st
 
-from ncds_drake.audit import AuditConfig, audit_field, audit_skill, metric_jacobians
+from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill, metric_jacobians
 from ncds_drake.cli import main
-from ncds_drake.jacobian import jacobian_of
-from ncds_drake.metric import MetricField
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.potential import PotentialField
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.fields.jacobian import jacobian_of
+from ncds_drake.fields.contraction_metric import MetricField
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.potential import PotentialField
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 from conftest import SMALL_TRAIN
 
@@ -21,7 +22,7 @@ MU = 0.05
 def _random_model(kind, dim, seed, gain):
     """A certified model with random parameters, scaled by ``gain`` to reach large curvatures."""
     torch.manual_seed(seed)
-    cfg = NCDSConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind)
+    cfg = FieldConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind)
     model = (PotentialField if kind == "potential" else MetricField)(cfg, torch.randn(dim) * 0.3).double()
     with torch.no_grad():
         for p in model.parameters():
@@ -70,7 +71,7 @@ def test_audit_flags_an_expanding_field_and_passes_a_certified_one():
 
 @pytest.fixture(scope="module", params=["potential", "metric"])
 def certified_skill(request, line_data):
-    cfg = NCDSConfig(dim=2, hidden=(32, 32), model=request.param)
+    cfg = FieldConfig(dim=2, hidden=(32, 32), model=request.param)
     return train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 15}))
 
 

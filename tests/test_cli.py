@@ -34,7 +34,7 @@ def test_end_to_end(tmp_path, capsys):
 def test_stacked_training(tmp_path):
     skill = tmp_path / "s.skill"
     assert main(["train", "--data", "lasa:Line,Sine", "--out", str(skill), *SMALL]) == 0
-    from ncds_drake.skill import Skill
+    from ncds_drake.skills.plain import Skill
     assert Skill.load(skill).dim == 4
 
 
@@ -119,7 +119,7 @@ def test_task_option_needs_a_conditional_skill(line_skill_file, capsys):
 
 
 def test_simulate_vision_grasp(tmp_path, capsys):
-    from ncds_drake.systems.panda import models_dir
+    from ncds_drake.systems.stations.panda import models_dir
     skills = models_dir() / "skills"
     assert main(["simulate", "--scenario", "vision_grasp", "--skill", str(skills / "vision_grasp.skill"),
                  "--position", "1", "--duration", "1.0", "--json", str(tmp_path / "v.json")]) == 0

@@ -5,18 +5,18 @@ import numpy as np
 import pytest
 import torch
 
-from ncds_drake.conditional import ConditionalNCDS
-from ncds_drake.conditional_skill import ConditionalSkill
-from ncds_drake.conditions import ConditionConfig, check_condition
+from ncds_drake.fields.conditional import ConditionalNCDS
+from ncds_drake.skills.conditional import ConditionalSkill
+from ncds_drake.fields.conditions import ConditionConfig, check_condition
 from ncds_drake.data.conditional import (ConditionalDataset, lasa_shape_conditioning,
                                          lasa_shape_target_conditioning, lasa_target_conditioning, load_conditional)
 from ncds_drake.errors import NCDSError, SkillFileError
-from ncds_drake.metrics import paper_dtwd
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.regularisation import REGULARISERS
-from ncds_drake.skill import Skill
-from ncds_drake.train import TrainConfig
-from ncds_drake.train_conditional import default_equilibrium, train_conditional_skill
+from ncds_drake.evaluation.metrics import paper_dtwd
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.regularisation import REGULARISERS
+from ncds_drake.skills.plain import Skill
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.conditional import default_equilibrium, train_conditional_skill
 
 FAST = dict(epochs=40, subsample=10, progress=False, lr=3e-3)
 
@@ -26,7 +26,7 @@ def _model(kind="vector", regulariser="constant", jacobian="symmetric", anchor="
     cc = ConditionConfig(kind=kind, size=size, embedding=2, image_shape=(16, 16, 3), head_hidden=8)
     eq = equilibrium or ("condition" if kind == "vector" else "task")
     targets = torch.tensor([[0.0, 0.0], [0.5, -0.2], [-0.3, 0.4]])
-    cfg = NCDSConfig(dim=D, hidden=(16,), regulariser=regulariser, jacobian=jacobian, anchor=anchor, epsilon=0.05)
+    cfg = FieldConfig(dim=D, hidden=(16,), regulariser=regulariser, jacobian=jacobian, anchor=anchor, epsilon=0.05)
     torch.manual_seed(1)
     with torch.no_grad():
         model = ConditionalNCDS(cfg, cc, eq, targets, torch.zeros(D), 1.0)
@@ -89,13 +89,13 @@ def test_default_equilibria():
 @pytest.fixture(scope="module")
 def target_skill():
     data = lasa_target_conditioning()
-    return train_conditional_skill(data, NCDSConfig(dim=2, hidden=(64, 64), anchor="pinned"),
+    return train_conditional_skill(data, FieldConfig(dim=2, hidden=(64, 64), anchor="pinned"),
                                    TrainConfig(epochs=60, subsample=16, progress=False))
 
 
 @pytest.fixture(scope="module")
 def shape_skill():
-    return train_conditional_skill(lasa_shape_conditioning(), NCDSConfig(dim=2, hidden=(64, 64), anchor="pinned"),
+    return train_conditional_skill(lasa_shape_conditioning(), FieldConfig(dim=2, hidden=(64, 64), anchor="pinned"),
                                    TrainConfig(epochs=80, subsample=8, progress=False))
 
 
@@ -125,7 +125,7 @@ def test_target_conditioning_reaches_each_asked_target(target_skill):
 
 def test_shape_and_target_from_one_network():
     data = lasa_shape_target_conditioning(targets=((-10.0, -10.0), (10.0, 10.0)))
-    sk = train_conditional_skill(data, NCDSConfig(dim=2, hidden=(32, 32), anchor="pinned"), TrainConfig(**FAST))
+    sk = train_conditional_skill(data, FieldConfig(dim=2, hidden=(32, 32), anchor="pinned"), TrainConfig(**FAST))
     for k, task in enumerate(sk.tasks):
         c = sk.condition_of(k)
         assert np.allclose(sk.target_for(c), task.target, atol=1e-4)
@@ -162,7 +162,7 @@ def test_label_condition_trains_per_task_targets():
     shape = lasa_shape_conditioning()
     moved = ConditionalDataset("two", [shape.tasks[0], lasa_target_conditioning().tasks[8]], "label",
                                task_names=["Angle@0", "Angle@(10,10)"])
-    sk = train_conditional_skill(moved, NCDSConfig(dim=2, hidden=(32, 32), anchor="pinned"), TrainConfig(**FAST))
+    sk = train_conditional_skill(moved, FieldConfig(dim=2, hidden=(32, 32), anchor="pinned"), TrainConfig(**FAST))
     for k in range(2):
         assert np.allclose(sk.target_for(k), moved.tasks[k].target, atol=1e-4)
         assert np.allclose(sk.velocity(moved.tasks[k].target, k), 0.0, atol=1e-4)
@@ -211,10 +211,10 @@ def test_bad_configs():
     with pytest.raises(NCDSError, match="classes"):
         ConditionConfig(kind="label", size=1)
     with pytest.raises(NCDSError, match="last D"):
-        ConditionalNCDS(NCDSConfig(dim=2), ConditionConfig(kind="label", size=3), "condition",
+        ConditionalNCDS(FieldConfig(dim=2), ConditionConfig(kind="label", size=3), "condition",
                         torch.zeros(3, 2), torch.zeros(2), 1.0)
     with pytest.raises(NCDSError, match="model 'ncds'"):
-        ConditionalNCDS(NCDSConfig(dim=2, model="mlp"), ConditionConfig(size=2), "condition",
+        ConditionalNCDS(FieldConfig(dim=2, model="mlp"), ConditionConfig(size=2), "condition",
                         torch.zeros(1, 2), torch.zeros(2), 1.0)
     with pytest.raises(NCDSError, match="condition of 3"):
         _model().field(torch.zeros(1, 2))
@@ -226,12 +226,13 @@ def test_conditional_latent_skill(tmp_path):
     """One VAE and one conditional latent NCDS for two tasks with their own targets: at each
     condition a latent skill whose designed latent Jacobian is negative definite and whose
     decoded equilibrium is the task's target."""
-    from ncds_drake.conditional_latent import ConditionalLatentSkill, train_conditional_latent_skill
+    from ncds_drake.skills.conditional_latent import ConditionalLatentSkill
+    from ncds_drake.training.conditional import train_conditional_latent_skill
     from ncds_drake.data.pose import load_pose
-    from ncds_drake.latent_skill import LatentSkill
+    from ncds_drake.skills.latent import LatentSkill
     pose = load_pose("Angle", "Sine")
     moved = ConditionalDataset("pose-two", [pose, translated_pose(pose)], "label")
-    sk = train_conditional_latent_skill(moved, 2, NCDSConfig(dim=2, hidden=(32, 32), anchor="pinned"),
+    sk = train_conditional_latent_skill(moved, 2, FieldConfig(dim=2, hidden=(32, 32), anchor="pinned"),
                                         TrainConfig(epochs=30, subsample=10, progress=False),
                                         vae_train=TrainConfig(epochs=30, subsample=10, progress=False))
     z = torch.randn(32, 2)
@@ -260,7 +261,7 @@ def translated_pose(pose):
 
 
 def test_backbones():
-    from ncds_drake.backbones import make_backbone
+    from ncds_drake.fields.backbones import make_backbone
     cnn = make_backbone("small-cnn")
     assert not any(p.requires_grad for p in cnn.parameters()) and not cnn.training
     again = make_backbone("small-cnn")                   # fixed by its seed: the same features

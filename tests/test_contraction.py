@@ -5,8 +5,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ncds_drake.contraction import JacobianNetwork, apply_negative_definite, negative_definite
-from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.fields.contraction import JacobianNetwork, apply_negative_definite, negative_definite
+from ncds_drake.fields.ncds import NCDS
+from ncds_drake.fields.config import FieldConfig
 
 
 @settings(max_examples=40, deadline=None)
@@ -34,7 +35,7 @@ def test_matrix_free_product_matches_matrix():
 
 
 def test_model_designed_jacobian_bound():
-    model = NCDS(NCDSConfig(dim=4, hidden=(20,), epsilon=0.05))
+    model = NCDS(FieldConfig(dim=4, hidden=(20,), epsilon=0.05))
     with torch.no_grad():
         eig = torch.linalg.eigvalsh(model.jacobian_hat(torch.randn(100, 4)))
     assert eig.max().item() <= -0.05 + 1e-6

@@ -12,7 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, VectorLogSink
 
 from ncds_drake.systems.controller import CartesianImpedanceController, ImpedanceGains
-from ncds_drake.systems.panda import HOME_Q, add_panda, add_table, models_dir
+from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table, models_dir
 from ncds_drake.systems.perturbation import PushSource
 
 DT = 1e-3

@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.integrate import gauss_legendre, line_integral, rollout
-from ncds_drake.ncds import NCDS, NCDSConfig
+from ncds_drake.fields.integrate import gauss_legendre, line_integral, rollout
+from ncds_drake.fields.ncds import NCDS
+from ncds_drake.fields.config import FieldConfig
 
 
 @pytest.mark.parametrize("nodes", [1, 2, 4, 8])
@@ -19,7 +20,7 @@ def test_gauss_legendre_exact_for_polynomials(nodes):
 @pytest.mark.parametrize("dim", [1, 2, 3, 5])
 def test_quadrature_agrees_with_dopri5(dim):
     torch.manual_seed(dim)
-    model = NCDS(NCDSConfig(dim=dim, hidden=(64, 64), anchor="learned")).double()
+    model = NCDS(FieldConfig(dim=dim, hidden=(64, 64), anchor="learned")).double()
     x = torch.randn(16, dim, dtype=torch.float64)
     with torch.no_grad():
         quad = model(x, "quadrature", 8)
@@ -49,4 +50,4 @@ def test_unknown_methods_are_rejected():
     with pytest.raises(NCDSError, match="unknown rollout method"):
         rollout(lambda x: -x, torch.zeros(1, 2), 2, 0.1, method="leapfrog")
     with pytest.raises(NCDSError, match="unknown integrator"):
-        NCDSConfig(dim=2, integrator="simpson")
+        FieldConfig(dim=2, integrator="simpson")

@@ -16,12 +16,13 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.data.robot import default_path, load_panda_v, panda_v_tcp, read_panda_v
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.systems.demonstrations import PandaIK, main, make_panda_v
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.systems.generators.panda_v import PandaIK, main, make_panda_v
 from ncds_drake.systems.joint_control import JointVelocityController, JointVelocityGains
 from ncds_drake.systems.joint_station import build_joint_station, run_joint
-from ncds_drake.systems.panda import HOME_Q, add_panda, add_table
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 DT = 1e-3
 
@@ -44,7 +45,7 @@ def ik():
 @pytest.fixture(scope="module")
 def joint_skill(data):
     """The brief's small skill: 32×32, 30 epochs (about a second here)."""
-    return train_skill(data, NCDSConfig(dim=7, hidden=(32, 32)),
+    return train_skill(data, FieldConfig(dim=7, hidden=(32, 32)),
                        TrainConfig(epochs=30, subsample=5, progress=False, max_time=20))
 
 
@@ -154,7 +155,7 @@ def test_failed_ik_is_a_clear_error(ik):
 
 
 def test_missing_or_corrupt_file(tmp_path):
-    with pytest.raises(NCDSError, match=r"nope\.npz.*no such dataset file.*python -m ncds_drake.systems.demonstrations"):
+    with pytest.raises(NCDSError, match=r"nope\.npz.*no such dataset file.*python -m ncds_drake.systems.generators.panda_v"):
         load_panda_v(tmp_path / "nope.npz")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(default_path().read_bytes()[:5000])          # truncated

@@ -7,16 +7,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from ncds_drake.audit import AuditConfig, audit_skill
+from ncds_drake.evaluation.audit import AuditConfig, audit_skill
 from ncds_drake.data import load_dataset
 from ncds_drake.errors import NCDSError
-from ncds_drake.flows import InjectiveFlow
-from ncds_drake.latent import LatentVAE, VAEConfig
-from ncds_drake.latent_skill import LatentSkill
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.skill import Skill
+from ncds_drake.latent.flows import InjectiveFlow
+from ncds_drake.latent.vae import LatentVAE, VAEConfig
+from ncds_drake.skills.latent import LatentSkill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.latent_system import LatentSkillSystem
-from ncds_drake.train import TrainConfig, train_latent_skill
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.latent import train_latent_skill
 
 QUICK_VAE = dict(epochs=25, subsample=10, batch_size=64, lr=5e-3, progress=False)
 QUICK_NCDS = dict(epochs=25, subsample=10, batch_size=64, lr=5e-3, progress=False)
@@ -39,14 +40,14 @@ def lasa4d():
 @pytest.fixture(scope="module")
 def latent4d(lasa4d):
     """A really trained (briefly) latent skill: LASA-4D through a 2-D latent space."""
-    return train_latent_skill(lasa4d, 2, NCDSConfig(dim=2, hidden=(32, 32)), TrainConfig(**QUICK_NCDS),
+    return train_latent_skill(lasa4d, 2, FieldConfig(dim=2, hidden=(32, 32)), TrainConfig(**QUICK_NCDS),
                               vae_train=TrainConfig(**QUICK_VAE))
 
 
 @pytest.fixture(scope="module")
 def latent_potential(lasa4d):
     """The certified potential field in the latent space."""
-    return train_latent_skill(lasa4d, 2, NCDSConfig(dim=2, hidden=(32, 32), model="potential"),
+    return train_latent_skill(lasa4d, 2, FieldConfig(dim=2, hidden=(32, 32), model="potential"),
                               TrainConfig(**QUICK_NCDS), vae_train=TrainConfig(**QUICK_VAE))
 
 

@@ -5,19 +5,20 @@ import pytest
 
 from ncds_drake.data import load_dataset
 from ncds_drake.errors import NCDSError
-from ncds_drake.latent_skill import LatentSkill
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.skill import Skill
+from ncds_drake.skills.latent import LatentSkill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.joint_station import build_joint_station, run_joint
 from ncds_drake.systems.latent_system import LatentSkillSystem
 from ncds_drake.systems.pose import build_pose_station, run_pose
-from ncds_drake.train import TrainConfig, train_latent_skill
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.latent import train_latent_skill
 
 QUICK = dict(epochs=20, subsample=10, batch_size=64, lr=5e-3, progress=False)
 
 
 def quick_latent(spec: str, latent_dim: int = 2) -> LatentSkill:
-    return train_latent_skill(load_dataset(spec), latent_dim, NCDSConfig(dim=latent_dim, hidden=(32, 32)),
+    return train_latent_skill(load_dataset(spec), latent_dim, FieldConfig(dim=latent_dim, hidden=(32, 32)),
                               TrainConfig(**QUICK), vae_train=TrainConfig(**QUICK))
 
 

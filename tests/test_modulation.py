@@ -12,8 +12,8 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, Integrator,
                                         MatrixGain)
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.modulation import (Cylinder, Ellipsoid, Sphere, check_free, clearance, eigenvalues,
-                                   modulate, modulation_basis, modulation_matrix, obstacle_weights)
+from ncds_drake.safety.modulation import (Cylinder, Ellipsoid, Sphere, check_free, clearance, eigenvalues,
+                                          modulate, modulation_basis, modulation_matrix, obstacle_weights)
 from ncds_drake.systems.modulation_system import ModulationSystem
 
 TARGET_2D = np.zeros(2)

@@ -5,14 +5,15 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDS, NCDSConfig
-from ncds_drake.jacobian import jacobian_of
+from ncds_drake.fields.ncds import NCDS
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.jacobian import jacobian_of
 
 
 def _model(dim, anchor, seed=0, **kw):
     torch.manual_seed(seed)
     target = torch.randn(dim)
-    return NCDS(NCDSConfig(dim=dim, hidden=(32, 32), anchor=anchor, **kw), target=target).double(), target
+    return NCDS(FieldConfig(dim=dim, hidden=(32, 32), anchor=anchor, **kw), target=target).double(), target
 
 
 @pytest.mark.parametrize("anchor", ["target", "pinned"])
@@ -69,5 +70,5 @@ def test_bad_config_is_rejected():
     for bad in (dict(activation="gelu"), dict(anchor="origin"), dict(epsilon=0.0), dict(hidden=()),
                 dict(nodes=0)):
         with pytest.raises(NCDSError):
-            NCDSConfig(dim=2, **bad)
-    assert np.isfinite(NCDSConfig(dim=2).epsilon)
+            FieldConfig(dim=2, **bad)
+    assert np.isfinite(FieldConfig(dim=2).epsilon)

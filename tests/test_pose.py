@@ -11,11 +11,12 @@ from pydrake.multibody.plant import MultibodyPlant
 from ncds_drake.data import load_lasa, load_lasa_stacked
 from ncds_drake.data.pose import MAX_ANGLE, TILT, _log_of_lift, load_pose, pose_to_transform, transform_to_pose
 from ncds_drake.errors import NCDSError
-from ncds_drake.lie import check_rotation, matrix_to_quat, so3_exp
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.systems.panda import HOME_Q, add_panda
+from ncds_drake.latent.lie import check_rotation, matrix_to_quat, so3_exp
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.systems.stations.panda import HOME_Q, add_panda
 from ncds_drake.systems.pose import R_HOME, PoseCommand, PoseMap, PoseState, build_pose_station, run_pose
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -35,7 +36,7 @@ def pose_data():
 
 @pytest.fixture(scope="module")
 def pose_skill(pose_data):
-    return train_skill(pose_data, NCDSConfig(dim=6, hidden=(32, 32)),
+    return train_skill(pose_data, FieldConfig(dim=6, hidden=(32, 32)),
                        TrainConfig(epochs=30, subsample=10, progress=False, max_time=20))
 
 
@@ -194,10 +195,10 @@ def test_full_pose_takes_any_object_with_the_skill_interface(pose_skill):
 
 def test_full_pose_refuses_wrong_skills(pose_skill):
     quick = TrainConfig(epochs=1, subsample=50, progress=False)
-    planar = train_skill(load_lasa("Line"), NCDSConfig(dim=2, hidden=(8,)), quick)
+    planar = train_skill(load_lasa("Line"), FieldConfig(dim=2, hidden=(8,)), quick)
     with pytest.raises(NCDSError, match="D=2"):
         build_pose_station(planar)
-    mm6 = train_skill(load_lasa_stacked(["Line", "Sine", "Angle"]), NCDSConfig(dim=6, hidden=(8,)), quick)
+    mm6 = train_skill(load_lasa_stacked(["Line", "Sine", "Angle"]), FieldConfig(dim=6, hidden=(8,)), quick)
     with pytest.raises(NCDSError, match="units 'm, rad'"):
         build_pose_station(mm6)
     with pytest.raises(NCDSError, match="start_demo"):

@@ -6,9 +6,11 @@ import torch
 
 from ncds_drake.cli import main
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDS, NCDSConfig
-from ncds_drake.regularisation import REGULARISERS, capped_spread_loss
-from ncds_drake.train import TrainConfig, train_skill
+from ncds_drake.fields.ncds import NCDS
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.regularisation import REGULARISERS, capped_spread_loss
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.plain import train_skill
 
 from conftest import SMALL_MODEL, SMALL_TRAIN
 
@@ -16,7 +18,7 @@ from conftest import SMALL_MODEL, SMALL_TRAIN
 @pytest.mark.parametrize("reg", REGULARISERS)
 @pytest.mark.parametrize("jacobian", ["symmetric", "asymmetric"])
 def test_each_form_trains_and_keeps_epsilon_positive(line_data, reg, jacobian):
-    cfg = NCDSConfig(dim=2, regulariser=reg, jacobian=jacobian, beta=0.05, **SMALL_MODEL)
+    cfg = FieldConfig(dim=2, regulariser=reg, jacobian=jacobian, beta=0.05, **SMALL_MODEL)
     skill = train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 10}))
     losses = skill.metadata["loss_history"]
     assert np.isfinite(losses).all() and losses[-1] < losses[0]
@@ -31,7 +33,7 @@ def test_each_form_trains_and_keeps_epsilon_positive(line_data, reg, jacobian):
 
 
 def test_state_independent_epsilon_spreads_under_its_loss(line_data):
-    cfg = NCDSConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, **SMALL_MODEL)
+    cfg = FieldConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, **SMALL_MODEL)
     skill = train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 15}))
     eps = skill.model.epsilon(torch.zeros(1, 2)).detach()
     start = skill.model.regulariser.__class__(2, 0.01, 1.0, 0.5).forward(None).detach()
@@ -41,12 +43,12 @@ def test_state_independent_epsilon_spreads_under_its_loss(line_data):
 
 
 def test_epsilon_floor_bounds_the_learned_epsilon(line_data):
-    cfg = NCDSConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, epsilon_floor=0.01,
+    cfg = FieldConfig(dim=2, regulariser="state-independent", beta=1.0, spread_cap=0.5, epsilon_floor=0.01,
                      **SMALL_MODEL)
     skill = train_skill(line_data, cfg, TrainConfig(**{**SMALL_TRAIN, "epochs": 15}))
     assert torch.all(skill.model.epsilon(torch.zeros(1, 2)) >= 0.01)
     with pytest.raises(NCDSError, match="epsilon_floor"):
-        NCDSConfig(dim=2, epsilon_floor=0.5)
+        FieldConfig(dim=2, epsilon_floor=0.5)
 
 
 def test_capped_spread_loss_is_bounded_below():
@@ -57,7 +59,7 @@ def test_capped_spread_loss_is_bounded_below():
 
 def test_eigenvalue_loss_back_propagates():
     torch.manual_seed(0)
-    model = NCDS(NCDSConfig(dim=3, regulariser="eigenvalue", hidden=(16,), beta=1.0))
+    model = NCDS(FieldConfig(dim=3, regulariser="eigenvalue", hidden=(16,), beta=1.0))
     loss = model.regularisation_loss(torch.randn(32, 3))
     loss.backward()
     assert loss.item() < 0
@@ -67,8 +69,8 @@ def test_eigenvalue_loss_back_propagates():
 @pytest.mark.parametrize("dim", [2, 3, 5])
 def test_skew_part_is_exactly_skew_and_leaves_the_symmetric_part(dim):
     torch.manual_seed(dim)
-    asym = NCDS(NCDSConfig(dim=dim, jacobian="asymmetric", hidden=(16,))).double()
-    sym = NCDS(NCDSConfig(dim=dim, hidden=(16,))).double()
+    asym = NCDS(FieldConfig(dim=dim, jacobian="asymmetric", hidden=(16,))).double()
+    sym = NCDS(FieldConfig(dim=dim, hidden=(16,))).double()
     sym.jacobian_net.load_state_dict(asym.jacobian_net.state_dict())
     x = torch.randn(50, dim, dtype=torch.float64)
     with torch.no_grad():
@@ -81,13 +83,13 @@ def test_skew_part_is_exactly_skew_and_leaves_the_symmetric_part(dim):
 
 def test_bad_forms_are_rejected():
     with pytest.raises(NCDSError, match="unknown regulariser 'l2'.*state-independent"):
-        NCDSConfig(dim=2, regulariser="l2")
+        FieldConfig(dim=2, regulariser="l2")
     with pytest.raises(NCDSError, match="unknown Jacobian form"):
-        NCDSConfig(dim=2, jacobian="skew")
+        FieldConfig(dim=2, jacobian="skew")
     with pytest.raises(NCDSError, match="needs D >= 2"):
-        NCDSConfig(dim=1, jacobian="asymmetric")
+        FieldConfig(dim=1, jacobian="asymmetric")
     with pytest.raises(NCDSError, match="spread_cap"):
-        NCDSConfig(dim=2, spread_cap=0.0)
+        FieldConfig(dim=2, spread_cap=0.0)
 
 
 def test_cli_trains_a_regularised_asymmetric_skill(tmp_path):
@@ -95,7 +97,7 @@ def test_cli_trains_a_regularised_asymmetric_skill(tmp_path):
     assert main(["train", "--data", "lasa:Line", "--out", str(out), "--reg", "state-independent",
                  "--jacobian", "asymmetric", "--hidden", "16,16", "--epochs", "3", "--subsample", "20",
                  "--quiet"]) == 0
-    from ncds_drake.skill import Skill
+    from ncds_drake.skills.plain import Skill
     s = Skill.load(out)
     assert s.config.regulariser == "state-independent" and s.config.jacobian == "asymmetric"
     assert main(["certify", str(out), "--grid", "5", "--samples", "20"]) == 0

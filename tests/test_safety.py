@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.riemann import AmbientMetric, GaussianObstacle, PullbackMetric, geodesic
-from ncds_drake.safety import SafetyConfig, SafetyField, xi
-from ncds_drake.skill import Skill
+from ncds_drake.safety.riemann import AmbientMetric, GaussianObstacle, PullbackMetric, geodesic
+from ncds_drake.safety.field import SafetyConfig, SafetyField, xi
+from ncds_drake.skills.plain import Skill
 
 SKILL = "models/skills/pose.skill"
 

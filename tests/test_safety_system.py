@@ -10,8 +10,8 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.safety import SafetyField
-from ncds_drake.skill import Skill
+from ncds_drake.safety.field import SafetyField
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.pose import POSE_CENTRE
 from ncds_drake.systems.safety_region import (build_safety_region, default_obstacle_W, make_safety_field,
                                               obstacle_clearance, run_safety_region)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError, SkillFileError
-from ncds_drake.skill import Skill
+from ncds_drake.skills.plain import Skill
 
 
 def test_round_trip(line_skill, line_skill_file):

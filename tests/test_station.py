@@ -50,9 +50,10 @@ def test_draw_moves_along_the_field_toward_the_target(line_skill):
 
 def test_skill_of_wrong_dimension(line_skill):
     from ncds_drake.data import load_dataset
-    from ncds_drake.ncds import NCDSConfig
-    from ncds_drake.train import TrainConfig, train_skill
-    skill4 = train_skill(load_dataset("lasa:Line,Sine"), NCDSConfig(dim=4, hidden=(8,)),
+    from ncds_drake.fields.config import FieldConfig
+    from ncds_drake.training.loop import TrainConfig
+    from ncds_drake.training.plain import train_skill
+    skill4 = train_skill(load_dataset("lasa:Line,Sine"), FieldConfig(dim=4, hidden=(8,)),
                          TrainConfig(epochs=1, subsample=50, progress=False))
     with pytest.raises(NCDSError, match="D=4"):
         build_station(skill4, Scenario())

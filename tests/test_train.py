@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.train import TrainConfig, TrainingError, resolve_device, train_skill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.training.loop import TrainConfig, TrainingError, resolve_device
+from ncds_drake.training.plain import train_skill
 
 from conftest import SMALL_MODEL, SMALL_TRAIN
 
@@ -26,14 +27,14 @@ def test_metadata_is_recorded(line_skill):
 
 
 def test_early_stopping_stops_before_the_epoch_budget(line_data):
-    skill = train_skill(line_data, NCDSConfig(dim=2, **SMALL_MODEL),
+    skill = train_skill(line_data, FieldConfig(dim=2, **SMALL_MODEL),
                         TrainConfig(**{**SMALL_TRAIN, "epochs": 500, "patience": 3, "min_delta": 0.5}))
     assert skill.metadata["epochs"] < 500
 
 
 def test_divergence_raises(line_data):
     with pytest.raises(TrainingError, match="diverged"):
-        train_skill(line_data, NCDSConfig(dim=2, **SMALL_MODEL),
+        train_skill(line_data, FieldConfig(dim=2, **SMALL_MODEL),
                     TrainConfig(**{**SMALL_TRAIN, "lr": 1e12, "epochs": 5}))
 
 
@@ -48,4 +49,4 @@ def test_bad_training_options():
 
 def test_dimension_mismatch(line_data):
     with pytest.raises(NCDSError, match="D=2"):
-        train_skill(line_data, NCDSConfig(dim=3))
+        train_skill(line_data, FieldConfig(dim=3))

@@ -8,18 +8,18 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from ncds_drake.conditional_skill import ConditionalSkill
+from ncds_drake.skills.conditional import ConditionalSkill
 from ncds_drake.data.conditional import ConditionalDataset, lasa_target_conditioning
 from ncds_drake.data.vision import load_vision_set
 from ncds_drake.errors import NCDSError
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.skill import Skill
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.conditional_system import ConditionalSkillSystem
-from ncds_drake.systems.panda import models_dir
+from ncds_drake.systems.stations.panda import models_dir
 from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
-from ncds_drake.systems.vision_scene import OBJECT_POSITIONS_W, SceneVariation, render_snapshot, sample_variation
-from ncds_drake.train import TrainConfig
-from ncds_drake.train_conditional import train_conditional_skill
+from ncds_drake.systems.stations.vision_scene import OBJECT_POSITIONS_W, SceneVariation, render_snapshot, sample_variation
+from ncds_drake.training.loop import TrainConfig
+from ncds_drake.training.conditional import train_conditional_skill
 
 SKILLS = models_dir() / "skills"
 
@@ -117,8 +117,8 @@ def test_wrong_image_size_through_the_port(grasp):
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 
-    from ncds_drake.systems.panda import add_table
-    from ncds_drake.systems.vision_scene import add_camera
+    from ncds_drake.systems.stations.panda import add_table
+    from ncds_drake.systems.stations.vision_scene import add_camera
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 1e-3)
     add_table(plant, Parser(plant))
@@ -145,7 +145,7 @@ def test_image_encoder_trains_on_a_small_rendered_set():
     data = ConditionalDataset("small", [_thin(t) for t in vision.grasp], "image", images=np.stack(images),
                               image_labels=np.array(labels))
     torch.manual_seed(0)
-    sk = train_conditional_skill(data, NCDSConfig(dim=6, hidden=(32,), anchor="target", epsilon=1.0),
+    sk = train_conditional_skill(data, FieldConfig(dim=6, hidden=(32,), anchor="target", epsilon=1.0),
                                  TrainConfig(epochs=60, subsample=4, batch_size=64, progress=False), holdout=0.0)
     losses = sk.metadata["loss_history"]
     assert losses[-1] < 0.5 * losses[0]

@@ -4,8 +4,9 @@
 name: obstacle
 duration: 12.0
 start_demo: 0
-obstacles:
-  - radius: 0.015
-    height: 0.04
-    on_demo: 0.45
-    margin: 0.025
+space: !Planar
+  obstacles:
+    - radius: 0.015
+      height: 0.04
+      on_demo: 0.45
+      margin: 0.025

@@ -3,6 +3,8 @@
 name: push_recovery
 duration: 10.0
 start_demo: 0
-push_force: [0.0, 20.0, 0.0]
-push_start: 1.0
-push_duration: 0.2
+space: !Planar {}
+push:
+  force: [0.0, 20.0, 0.0]
+  start: 1.0
+  duration: 0.2

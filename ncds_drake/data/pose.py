@@ -24,7 +24,7 @@ import numpy as np
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.data.lasa import load_lasa
 from ncds_drake.errors import NCDSError
-from ncds_drake.lie import check_rotation, quat_to_matrix, so3_exp, so3_log
+from ncds_drake.latent.lie import check_rotation, quat_to_matrix, so3_exp, so3_log
 
 POSITION_SPAN = 0.2     # m, width of the position shape's bounding box
 TILT = 0.25             # slope of the embedding plane: z = TILT · u (5 cm over 0.2 m)

@@ -5,11 +5,13 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ncds_drake.audit import AuditConfig, audit_skill
 from ncds_drake.data import load_dataset
-from ncds_drake.evaluation import accuracy
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.train import TrainConfig, train_latent_skill
+from ncds_drake.evaluation.audit import AuditConfig, audit_skill
+from ncds_drake.evaluation.evaluate import accuracy
+from ncds_drake.experiments.task import EXPERIMENT_MODEL, EXPERIMENT_TRAIN, QUICK_MODEL, QUICK_TRAIN, skill_path
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.training.latent import train_latent_skill
+from ncds_drake.training.loop import TrainConfig
 
 # The VAE trains for at most 240 s and the latent field for at most 150 s (the cap of the
 # other experiments), so each task fits in 7 minutes on one core.
@@ -20,13 +22,12 @@ QUICK_VAE_TRAIN = {"epochs": 8, "subsample": 20}
 def run_latent_task(task) -> dict:
     """Train through a ``task.latent_dim``-D latent space; accuracy in the ambient units,
     the decoder manifold's fit, and the audit of the latent field."""
-    from ncds_drake.experiments.task import EXPERIMENT_MODEL, EXPERIMENT_TRAIN, QUICK_MODEL, QUICK_TRAIN, skill_path
     start = time.perf_counter()
     ds = load_dataset(task.data)
     model = {**EXPERIMENT_MODEL, **task.model, **(QUICK_MODEL if task.quick else {})}
     train = {"seed": task.seed, "progress": False, **EXPERIMENT_TRAIN, **(QUICK_TRAIN if task.quick else {})}
     vae = {"seed": task.seed, "progress": False, **LATENT_VAE_TRAIN, **(QUICK_VAE_TRAIN if task.quick else {})}
-    skill = train_latent_skill(ds, task.latent_dim, NCDSConfig(dim=task.latent_dim, **model), TrainConfig(**train),
+    skill = train_latent_skill(ds, task.latent_dim, FieldConfig(dim=task.latent_dim, **model), TrainConfig(**train),
                                vae_train=TrainConfig(**vae))
     acc = accuracy(skill)
     x, _ = ds.stacked()

@@ -13,7 +13,8 @@ import numpy as np
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.experiments.backend import run_tasks
-from ncds_drake.experiments.task import Task, run_task
+from ncds_drake.experiments.run import run_task
+from ncds_drake.experiments.task import Task, skill_path
 from ncds_drake.files import atomic_write
 
 FIVE = ["Angle", "Multi_Models_1", "Line", "Sharpc", "Sine"]
@@ -178,9 +179,8 @@ def _abl_tasks(seeds, quick):
 
 
 def _abl_report(results, out: Path, command: str) -> str:
-    from ncds_drake.experiments.task import skill_path
-    from ncds_drake.plots import plot_fields
-    from ncds_drake.skill import Skill
+    from ncds_drake.plots.fields import plot_fields
+    from ncds_drake.skills.plain import Skill
 
     rows = [[label, _ms(r["paper_dtwd"] for r in results if r["variant"] == label),
              _ms(np.mean(r["time_inside"]) for r in results if r["variant"] == label),

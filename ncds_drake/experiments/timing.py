@@ -13,11 +13,12 @@ import numpy as np
 import torch
 
 from ncds_drake.data import Scaling, load_dataset
-from ncds_drake.fields import build_field
-from ncds_drake.latent import LatentVAE, VAEConfig, fit_normalisation
-from ncds_drake.latent_skill import LatentSkill, default_transition_rate, latent_dataset
-from ncds_drake.ncds import NCDSConfig
-from ncds_drake.skill import Skill
+from ncds_drake.fields.build import build_field
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.latent.vae import LatentVAE, VAEConfig, fit_normalisation
+from ncds_drake.skills.latent import LatentSkill
+from ncds_drake.skills.plain import Skill
+from ncds_drake.training.latent import default_transition_rate, latent_dataset
 
 PAPER_MS = {(0, 2): 1.23, (0, 8): 40.9, (2, 8): 20.2, (2, 44): 121.0}
 TARGET_MS = {(2, 8): 1.0, (2, 44): 6.0}
@@ -40,7 +41,7 @@ def per_call_ms(fn, repeats: int) -> float:
 def initialised_skill(ds) -> Skill:
     scaling = Scaling.fit(ds)
     target = torch.as_tensor(scaling.to_model(ds.target), dtype=torch.float32)
-    return Skill(build_field(NCDSConfig(dim=ds.dim), target=target), scaling, ds, {})
+    return Skill(build_field(FieldConfig(dim=ds.dim), target=target), scaling, ds, {})
 
 
 def initialised_latent_skill(ds, latent_dim: int) -> LatentSkill:

@@ -1,0 +1,79 @@
+"""The configuration of one velocity-field model (saved inside the skill file).
+
+``FieldConfig.model`` names the model: the paper's ``ncds`` (``ncds.py``), the certified
+``metric`` (``contraction_metric.py``) and ``potential`` (``potential.py``), or the
+ablation baselines ``mlp`` and ``node`` (``baselines.py``). The NCDS options (regulariser,
+Jacobian form, anchor, integrator) apply to ``ncds`` only; ``dim``, ``hidden`` and
+``epsilon`` (the certified models' rate μ) to all.
+"""
+
+from dataclasses import asdict, dataclass
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.fields.contraction import ACTIVATIONS
+from ncds_drake.fields.integrate import ODEINT_METHODS
+from ncds_drake.fields.regularisation import REGULARISERS
+
+ANCHORS = ("target", "learned", "pinned")
+JACOBIANS = ("symmetric", "asymmetric", "unconstrained")
+MODELS = ("ncds", "mlp", "node", "potential", "metric")
+
+
+@dataclass
+class FieldConfig:
+    """Architecture and numerics of one field model (module docstring)."""
+
+    dim: int
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+    epsilon: float = 1e-2           # ε of eq. Jacobian_simple (the start value when learned)
+    regulariser: str = "constant"   # see regularisation.py
+    beta: float = 0.1               # weight β of the spread loss
+    spread_cap: float = 2.0         # cap c of the spread loss (model units, 1/s)
+    epsilon_floor: float = 1e-10    # lower bound of a learned ε (paper: 1e-10)
+    jacobian: str = "symmetric"     # "symmetric", "asymmetric" (plus a skew part) or "unconstrained"
+    model: str = "ncds"             # "ncds", the certified "potential" / "metric", or the baselines "mlp" / "node"
+    anchor: str = "target"          # "target", "learned" or "pinned"
+    integrator: str = "quadrature"  # "quadrature" or a torchdiffeq method ("dopri5", "rk4", …)
+    nodes: int = 16                 # Gauss–Legendre nodes K (or fixed steps for rk4/euler)
+    rtol: float = 1e-7              # odeint tolerances, adaptive methods only
+    atol: float = 1e-9
+    condition_dim: int = 0          # C: entries of the condition embedding ϖ the networks see
+
+    def __post_init__(self):
+        self.hidden = tuple(int(h) for h in self.hidden)
+        if self.dim < 1:
+            raise NCDSError(f"dim must be >= 1, got {self.dim}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise NCDSError(f"hidden layers must be positive widths, got {self.hidden}")
+        if self.activation not in ACTIVATIONS:
+            raise NCDSError(f"unknown activation {self.activation!r}; expected one of {sorted(ACTIVATIONS)}")
+        if not self.epsilon > 0:
+            raise NCDSError(f"epsilon must be > 0 for Ĵ to be negative definite, got {self.epsilon}")
+        if self.regulariser not in REGULARISERS:
+            raise NCDSError(f"unknown regulariser {self.regulariser!r}; expected one of {REGULARISERS}")
+        if self.jacobian not in JACOBIANS:
+            raise NCDSError(f"unknown Jacobian form {self.jacobian!r}; expected one of {JACOBIANS}")
+        if self.model not in MODELS:
+            raise NCDSError(f"unknown model {self.model!r}; expected one of {MODELS}")
+        if self.jacobian == "asymmetric" and self.dim < 2:
+            raise NCDSError("an asymmetric Jacobian needs D >= 2 (there is no skew-symmetric part in 1-D)")
+        if not 0 < self.epsilon_floor <= self.epsilon:
+            raise NCDSError(f"epsilon_floor must be in (0, epsilon={self.epsilon}], got {self.epsilon_floor}")
+        if not (self.beta >= 0 and self.spread_cap > 0):
+            raise NCDSError(f"beta must be >= 0 and spread_cap > 0, got {self.beta} and {self.spread_cap}")
+        if self.anchor not in ANCHORS:
+            raise NCDSError(f"unknown anchor {self.anchor!r}; expected one of {ANCHORS}")
+        if self.integrator != "quadrature" and self.integrator not in ODEINT_METHODS:
+            raise NCDSError(f"unknown integrator {self.integrator!r}; expected 'quadrature' "
+                            f"or one of {ODEINT_METHODS}")
+        if self.nodes < 1:
+            raise NCDSError(f"nodes must be >= 1, got {self.nodes}")
+        if int(self.condition_dim) != self.condition_dim or self.condition_dim < 0:
+            raise NCDSError(f"condition_dim must be an integer >= 0, got {self.condition_dim!r}")
+        self.condition_dim = int(self.condition_dim)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d

@@ -1,0 +1,80 @@
+"""A certified field: contraction in a learned metric (``--model metric``).
+
+ψ is a bijective spline flow on R^D (``flows.py``) and, in its coordinates y = ψ(x), the
+field is linear and contracting:
+
+    g(y) = −A (y − ψ(x*)),   A = LLᵀ + μI + (S − Sᵀ),
+    f(x) = J_ψ(x)⁻¹ g(ψ(x)).
+
+Proof sketch. Along a curve of f, ẏ = J_ψ ẋ = g(y), so y-curves are curves of g, whose
+Jacobian −A has symmetric part −(LLᵀ + μI) ≼ −μI: y-distances shrink at rate μ. With
+Θ(x) = J_ψ(x) this is contraction of f in the metric M(x) = J_ψᵀJ_ψ (the paper's Theorem
+contraction_invariance with d = D): the generalized Jacobian (Θ̇ + Θ ∂f/∂x)Θ⁻¹ equals −A.
+The equilibrium is x* (f(x*) = 0) and, ψ being a bijection, it is unique and globally
+exponentially stable. Euclidean distances may still grow for a while, by at most the
+condition number of J_ψ; the skew part S lets curves turn. μ is the config's ``epsilon``.
+"""
+
+import torch
+from torch import nn
+
+from ncds_drake.latent.flows import SplineFlow
+
+FLOW_TRANSFORMS = 4
+FLOW_HIDDEN = (64, 64)
+
+
+class MetricField(nn.Module):
+    """ẋ = J_ψ(x)⁻¹ g(ψ(x)) with g linear and contracting in the identity metric."""
+
+    certified_bound = "(Θ̇ + Θ ∂f/∂x)Θ⁻¹ = −A with sym(−A) ≼ −μI, Θ = J_ψ (metric J_ψᵀJ_ψ), μ = epsilon"
+
+    def __init__(self, config, target: torch.Tensor | None = None):
+        super().__init__()
+        self.config = config
+        D = config.dim
+        self.flow = SplineFlow(D, FLOW_TRANSFORMS, FLOW_HIDDEN)
+        self.lower = nn.Parameter(torch.eye(D))
+        self.skew = nn.Parameter(torch.zeros(D, D))
+        t = torch.zeros(D) if target is None else torch.as_tensor(target, dtype=torch.float32)
+        self.register_buffer("target", t.reshape(D).clone())
+
+    def rate_matrix(self) -> torch.Tensor:
+        """A = LLᵀ + μI + (S − Sᵀ); ẏ = −A (y − y*)."""
+        L = torch.tril(self.lower)
+        return L @ L.T + self.config.epsilon * torch.eye(self.config.dim, device=L.device) + self.skew - self.skew.T
+
+    def chart(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(ψ(x), J_ψ(x)): the contraction coordinates and their Jacobian Θ."""
+        return self.flow.with_jacobian(x)
+
+    def forward(self, x: torch.Tensor, integrator: str | None = None, nodes: int | None = None) -> torch.Tensor:
+        y, J = self.chart(x)
+        y_star = self.flow(self.target.to(x.dtype).unsqueeze(0))
+        A = self.rate_matrix().to(x.dtype)
+        g = -(y - y_star) @ A.T
+        return torch.linalg.solve(J, g)
+
+    def inference(self, x: torch.Tensor, y_star: torch.Tensor) -> torch.Tensor:
+        """The same f(x) for queries (no graph kept): ψ(x*) = ``y_star`` given, and J_ψ by one
+        batched reverse pass (D grad outputs at once). Measured on the bundled 2-D latent
+        fields: 4.2 ms against 6.5 ms for ``forward`` (forward mode through the spline flow
+        takes 22 ms, compiled or not; compiling ψ saves nothing once its backward runs)."""
+        D = x.shape[-1]
+        with torch.enable_grad():
+            xi = x.detach().requires_grad_(True)
+            y = self.flow(xi)
+            eye = torch.eye(D, dtype=x.dtype).unsqueeze(1).expand(D, len(x), D)
+            (rows,) = torch.autograd.grad(y, xi, grad_outputs=eye, is_grads_batched=True)
+        A = self.rate_matrix().to(x.dtype)
+        return torch.linalg.solve(rows.transpose(0, 1), -(y.detach() - y_star) @ A.T)
+
+    def jacobian_hat(self, x: torch.Tensor) -> torch.Tensor:
+        """The designed Jacobian in the chart, −A, at every point (B, D, D)."""
+        return -self.rate_matrix().to(x.dtype).expand(len(x), -1, -1)
+
+    def epsilon(self, x: torch.Tensor) -> torch.Tensor:
+        return x.new_full((self.config.dim,), self.config.epsilon)
+
+    def regularisation_loss(self, x: torch.Tensor) -> torch.Tensor:
+        return x.new_zeros(())

@@ -1,0 +1,253 @@
+"""The Skill contract: what every learned skill offers, and the one skill-file format.
+
+A skill is a velocity field ẋ = f(x; ϖ) in its demonstrations' units (LASA: mm and mm/s;
+poses: m and rad). Every kind (plain, latent, conditional, conditional-latent, modulated)
+is a :class:`SkillBase` and answers the same calls:
+
+- ``velocity(x, *, condition=None)`` → ẋ, ``jacobian(x, *, condition=None)`` → ∂f/∂x of
+  the field the code computes (autograd), for one state (D,) or a batch (B, D);
+- ``rollout(x0, steps, *, dt=None, method="rk4", condition=None)`` → integral curves
+  (steps + 1, D) or (B, steps + 1, D), keyword-only after ``steps`` like ``odeint``;
+- ``bind(condition)`` → the skill at one condition, answering ``velocity(x)`` alone
+  (the skill itself when it is unconditional); ``to(dtype)``; ``save(path)``;
+- ``kind``, ``dim``, ``units``, ``target``, ``dtype``, ``dataset``, ``is_latent`` and
+  ``is_conditional`` say what it is.
+
+Files: one header (format, version, kind, package versions) and one loader,
+:func:`load_skill` (``Skill.load`` is its friendly name), which reads the file with
+``torch.load(weights_only=True)`` (nothing is unpickled as code) and dispatches on
+``kind`` through the registry that subclasses join by declaring ``kind="..."``.
+"""
+
+import abc
+from importlib import metadata
+from pathlib import Path
+from typing import Callable, ClassVar
+
+import numpy as np
+import torch
+
+from ncds_drake.errors import NCDSError, SkillFileError
+from ncds_drake.fields.integrate import FIXED_STEP, rollout
+from ncds_drake.fields.jacobian import jacobian_of
+from ncds_drake.files import atomic_write
+from ncds_drake.validate import as_states, positive, positive_int
+from ncds_drake.version import __version__
+
+SKILL_FORMAT = "ncds-drake-skill"
+SKILL_VERSION = 1
+KINDS: dict[str, type] = {}          # file kind → class, filled by ``class X(SkillBase, kind=...)``
+
+Field = Callable[[torch.Tensor], torch.Tensor]
+
+
+def tensors_of(d: dict) -> dict:
+    """numpy arrays → tensors, for a file ``torch.load(weights_only=True)`` can read."""
+    return {k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in d.items()}
+
+
+def arrays_of(d: dict) -> dict:
+    """The inverse of :func:`tensors_of`."""
+    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in d.items()}
+
+
+def finite(values: np.ndarray, what: str) -> np.ndarray:
+    """``values`` unchanged if every entry is finite; else an NCDSError naming ``what``."""
+    if not np.all(np.isfinite(values)):
+        raise NCDSError(f"{what} is not finite (NaN or inf): is the state far outside the demonstrations, "
+                        "or the rollout step too large?")
+    return values
+
+
+def rollout_step(dt, batch: int, method: str, default: float, dtype: torch.dtype):
+    """A rollout's step: ``default`` for None, a positive number, or (fixed-step methods)
+    one positive step per start as a (batch, 1) tensor."""
+    if dt is None:
+        return default
+    if np.ndim(dt) == 0:
+        return positive(dt, "dt")
+    dt = np.asarray(dt, dtype=np.float64).reshape(-1)
+    if dt.shape != (batch,) or not np.all(dt > 0) or method not in FIXED_STEP:
+        raise NCDSError(f"dt must be a positive number or, for {FIXED_STEP}, a positive "
+                        f"array of shape ({batch},); got shape {dt.shape} with method {method!r}")
+    return torch.from_numpy(dt).to(dtype).unsqueeze(-1)
+
+
+def package_versions() -> dict:
+    """The versions a skill file was written with (recorded, not enforced)."""
+    out = {"ncds_drake": __version__, "torch": torch.__version__.split("+")[0]}
+    for name in ("zuko", "drake"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+class SkillBase(abc.ABC):
+    """The contract every skill kind implements (module docstring).
+
+    A subclass sets ``dataset`` and ``metadata`` and provides ``dim``, ``target``,
+    ``dtype``, ``field_at`` (the torch field at a checked condition), ``to``, ``payload``
+    and ``from_payload``; the queries, the file header and the loader are here, once.
+    """
+
+    kind: ClassVar[str] = ""
+    is_latent: ClassVar[bool] = False
+    is_conditional: ClassVar[bool] = False
+    dataset: object     # the demonstrations it was learned from (a Dataset; all tasks' for a conditional skill)
+    metadata: dict      # training facts: dataset name, seconds, epochs, losses, …
+
+    def __init_subclass__(cls, kind: str | None = None, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if kind is not None:
+            cls.kind = kind
+            KINDS[kind] = cls
+
+    # What the skill is.
+    @property
+    @abc.abstractmethod
+    def dim(self) -> int:
+        """D, the dimension of the state x."""
+
+    @property
+    @abc.abstractmethod
+    def target(self) -> np.ndarray:
+        """The equilibrium x* (D,) in the dataset's units."""
+
+    @property
+    @abc.abstractmethod
+    def dtype(self) -> torch.dtype:
+        """The torch dtype the skill computes in."""
+
+    @property
+    def units(self) -> str:
+        return self.dataset.units
+
+    # The field, as torch functions on batches (B, D) in the dataset's units.
+    @abc.abstractmethod
+    def field_at(self, condition, batch: int) -> Field:
+        """x ↦ f(x; ϖ) (B, D) → (B, D) at the raw ``condition`` (checked here; one
+        condition or ``batch`` of them), differentiable in x."""
+
+    def chart_rollout(self, x: torch.Tensor, steps: int, dt, method: str, condition) -> torch.Tensor:
+        """Integral curves (B, steps + 1, D) of ``field_at(condition)`` from x (B, D);
+        latent kinds integrate in their chart instead."""
+        return rollout(self.field_at(condition, len(x)), x, steps, dt, method)
+
+    def states(self, x, name: str = "state") -> tuple[torch.Tensor, bool]:
+        """A checked (B, D) tensor in the skill's dtype, and whether x was one state."""
+        arr, single = as_states(x, self.dim, name)
+        return torch.from_numpy(arr).to(self.dtype), single
+
+    def check_no_condition(self, condition) -> None:
+        """An unconditional skill refuses a condition rather than ignoring it."""
+        if condition is not None:
+            raise NCDSError(f"this {self.kind} skill is not conditional: it takes no condition (train one with "
+                            "`ncds-drake train-conditional` to condition on a task)")
+
+    # The queries every kind answers.
+    def velocity(self, x, *, condition=None) -> np.ndarray:
+        """ẋ = f(x; ϖ) for one state (D,) or a batch (B, D); returns the same leading shape."""
+        xt, single = self.states(x)
+        with torch.no_grad():
+            v = self.field_at(condition, len(xt))(xt)
+        v = finite(v.numpy().astype(np.float64), "the velocity")
+        return v[0] if single else v
+
+    def jacobian(self, x, *, condition=None) -> np.ndarray:
+        """∂f/∂x of the realized field by autograd: (D, D) or (B, D, D)."""
+        xt, single = self.states(x)
+        J = jacobian_of(self.field_at(condition, len(xt)), xt).detach().numpy().astype(np.float64)
+        return J[0] if single else J
+
+    def rollout(self, x0, steps: int, *, dt=None, method: str = "rk4", condition=None) -> np.ndarray:
+        """Integral curves from x0 (D,) or (B, D): (steps + 1, D) or (B, steps + 1, D).
+
+        ``dt`` defaults to the demonstrations' mean sampling interval; a (B,) array gives
+        each start its own step (fixed-step methods). ``method`` is ``rk4``/``midpoint``/
+        ``euler`` or any torchdiffeq method (``dopri5``, …).
+        """
+        xt, single = self.states(x0, "x0")
+        steps = positive_int(steps, "steps")
+        dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)
+        with torch.no_grad():
+            path = self.chart_rollout(xt, steps, dt, method, condition).numpy().astype(np.float64)
+        if not np.all(np.isfinite(path)):
+            raise NCDSError(f"the rollout left the finite range (dt={dt} may be too large for {method})")
+        return path[0] if single else path
+
+    def bind(self, condition) -> "SkillBase":
+        """The skill at one condition; an unconditional skill is its own binding (``None``)."""
+        self.check_no_condition(condition)
+        return self
+
+    @abc.abstractmethod
+    def to(self, dtype: torch.dtype) -> "SkillBase":
+        """A copy computing in ``dtype`` (e.g. float64 for audits)."""
+
+    # Files: one header, one loader.
+    @abc.abstractmethod
+    def payload(self) -> dict:
+        """Everything but the header, as tensors and plain Python values."""
+
+    @classmethod
+    @abc.abstractmethod
+    def from_payload(cls, d: dict, path) -> "SkillBase":
+        """The skill of a checked file dictionary (the inverse of :meth:`payload`)."""
+
+    def to_dict(self) -> dict:
+        return {"format": SKILL_FORMAT, "version": SKILL_VERSION, "kind": self.kind,
+                "ncds_drake_version": __version__, "versions": package_versions(), **self.payload()}
+
+    def save(self, path) -> Path:
+        """Write the skill atomically: a crash mid-write never leaves a broken file at ``path``."""
+        return atomic_write(path, lambda f: torch.save(self.to_dict(), f), binary=True)
+
+    @classmethod
+    def from_dict(cls, d: dict, path) -> "SkillBase":
+        """The skill of a file dictionary of this kind; any inconsistency is a SkillFileError."""
+        try:
+            return cls.from_payload(d, path)
+        except SkillFileError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
+            raise SkillFileError(path, f"{cls.kind} skill file is incomplete or inconsistent: "
+                                       f"{type(exc).__name__}: {exc}") from None
+
+    @classmethod
+    def load(cls, path) -> "SkillBase":
+        """Read a skill file of any kind (the friendly name of :func:`load_skill`)."""
+        return load_skill(path)
+
+
+def read_skill_file(path) -> dict:
+    """The checked dictionary of a skill file (``weights_only``: nothing is unpickled as code)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SkillFileError(path, "no such skill file")
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+        raise SkillFileError(path, f"not a readable skill file (truncated, corrupt or foreign): "
+                                   f"{type(exc).__name__}") from None
+    if not isinstance(d, dict) or d.get("format") != SKILL_FORMAT:
+        raise SkillFileError(path, "not an ncds-drake skill file")
+    try:
+        version = int(d.get("version", -1))
+    except (TypeError, ValueError):
+        raise SkillFileError(path, f"skill file version {d.get('version')!r} is not a number") from None
+    if version > SKILL_VERSION:
+        raise SkillFileError(path, f"skill file version {version} is newer than this "
+                                   f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
+    return d
+
+
+def load_skill(path) -> SkillBase:
+    """The skill in ``path``, of whatever kind its header names; any problem is one
+    :class:`SkillFileError` naming the file."""
+    d = read_skill_file(path)
+    kind = d.get("kind", "plain")
+    if kind not in KINDS:
+        raise SkillFileError(path, f"unknown skill kind {kind!r}; this ncds-drake reads {sorted(KINDS)}")
+    return KINDS[kind].from_dict(d, Path(path))

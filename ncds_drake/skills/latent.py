@@ -1,0 +1,223 @@
+"""A latent skill: NCDS learned in the VAE's latent space, decoded to the ambient space.
+
+In the chart u = Φ⁻¹(x) = [z, z_e] (``latent.py``) the dynamics are
+
+    ż   = s(‖z_e‖) f(z)      the latent NCDS field, gated by s,
+    ż_e = −k z_e             the transition back onto the decoder's manifold,
+
+and the ambient velocity is their push-forward ẋ = J_Φ(u) u̇ (one forward-mode JVP). On the
+manifold (z_e = 0) this is the paper's decoding ẋ = J_μ(z) ż (eq. velocity_map). Off it,
+the gate s(r) = 1 for r ≤ r₀ and exp(−((r − r₀)/r₀)²) beyond holds the latent field back
+until ‖z_e‖ has decayed to the tolerance r₀, as in the paper's transition phase
+(Sec. Generalization outside the decoder's manifold); r₀ defaults to the largest ‖z_e‖ of
+the demonstrations themselves. Its length is exact: ‖z_e(t)‖ = ‖z_e(0)‖ e^{−kt}.
+Nothing is projected: how far a state is from the manifold is reported
+(:meth:`LatentSkill.manifold_distance`, :meth:`LatentSkill.transition`).
+"""
+
+import copy
+import math
+
+import numpy as np
+import torch
+
+from ncds_drake.data.dataset import Dataset
+from ncds_drake.errors import NCDSError
+from ncds_drake.fields.contraction_metric import MetricField
+from ncds_drake.fields.integrate import rollout
+from ncds_drake.latent.vae import LatentVAE, VAEConfig
+from ncds_drake.safety.riemann import DecoderVariance
+from ncds_drake.skills.base import Field, SkillBase, arrays_of, tensors_of
+from ncds_drake.skills.plain import Skill
+from ncds_drake.validate import as_states, positive
+
+
+class LatentSkill(SkillBase, kind="latent"):
+    """ẋ = J_Φ(u) u̇ of a latent NCDS, in the ambient dataset's units (see module docstring).
+
+    ``latent`` is the latent field's skill (any kind ``train_skill`` makes, in latent
+    units); ``variance`` the decoder's σ(z) (``safety.riemann.DecoderVariance``), for the
+    pullback metric of safety regions.
+    """
+
+    is_latent = True
+
+    def __init__(self, vae: LatentVAE, latent: Skill, dataset: Dataset, metadata: dict, transition: dict,
+                 variance=None):
+        self.vae = vae.eval()
+        self.latent = latent
+        self.dataset = dataset
+        self.metadata = dict(metadata)
+        self.transition_rate = positive(transition["rate"], "transition rate k")
+        self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
+        self.variance = variance
+        self.compiled = None          # (Φ⁻¹, push-forward), compiled by ``compile()``
+        self.fast_latent = None       # the metric model's latent field for queries (MetricField.inference)
+        self.compile_error = None     # the compiled query's largest relative deviation, once compiled
+        if latent.dim != vae.latent_dim:
+            raise NCDSError(f"the latent skill has D={latent.dim}, the VAE's latent dimension is {vae.latent_dim}")
+
+    @property
+    def dim(self) -> int:
+        return self.vae.config.dim
+
+    @property
+    def latent_dim(self) -> int:
+        return self.vae.latent_dim
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.dataset.target.copy()
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.vae.center.dtype
+
+    def to(self, dtype: torch.dtype) -> "LatentSkill":
+        return LatentSkill(copy.deepcopy(self.vae).to(dtype), self.latent.to(dtype), self.dataset, self.metadata,
+                           {"rate": self.transition_rate, "tolerance": self.manifold_tolerance}, self.variance)
+
+    # The dynamics in the chart and their push-forward.
+    def gate(self, r: torch.Tensor) -> torch.Tensor:
+        """s(r): 1 on the manifold's tolerance band r ≤ r₀, then a C¹ fall to 0."""
+        r0 = self.manifold_tolerance
+        return torch.where(r <= r0, torch.ones_like(r), torch.exp(-((r - r0) / r0) ** 2))
+
+    def chart_velocity(self, u: torch.Tensor, z_dot: torch.Tensor | None = None) -> torch.Tensor:
+        """u̇ = [s(‖z_e‖) ż, −k z_e] for chart coordinates (B, D), with ż = f(z) unless given
+        (B, d) (e.g. the modulated f̂ of a safety region)."""
+        d = self.latent_dim
+        z, z_e = u[:, :d], u[:, d:]
+        s = self.gate(z_e.norm(dim=-1, keepdim=True))
+        if z_dot is None:
+            z_dot = self.latent_field(z.contiguous())
+        return torch.cat([s * z_dot, -self.transition_rate * z_e], dim=-1)
+
+    def latent_field(self, z: torch.Tensor) -> torch.Tensor:
+        """f(z) (B, d); once ``compile()`` ran and grad is off, a metric model's field goes
+        through ``MetricField.inference`` (ψ(x*) cached, one batched reverse pass)."""
+        if self.fast_latent is not None and not torch.is_grad_enabled():
+            return self.fast_latent(z.contiguous())
+        return self.latent.field(z)
+
+    def chart_coordinates(self, x: torch.Tensor) -> torch.Tensor:
+        """u = Φ⁻¹(x) = [z, z_e] for ambient states (B, D) (compiled when ``compile()`` ran)."""
+        if self.compiled is not None and not torch.is_grad_enabled():
+            return self.compiled[0](x)
+        return self.vae.chart_inverse(x)
+
+    def push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
+        """ẋ = J_Φ(u) u̇, one forward-mode JVP (compiled when ``compile()`` ran)."""
+        if self.compiled is not None and not torch.is_grad_enabled():
+            return self.compiled[1](u, u_dot)
+        return self.eager_push_forward(u, u_dot)
+
+    def eager_push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
+        return torch.func.jvp(self.vae.chart, (u,), (u_dot,))[1]
+
+    def query(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(ẋ, u): the ambient velocity J_Φ(u) u̇ (one forward-mode JVP, no finite
+        differences) and the chart coordinates u = Φ⁻¹(x) = [z, z_e], for a batch (B, D)."""
+        u = self.chart_coordinates(x)
+        return self.push_forward(u, self.chart_velocity(u)), u
+
+    def field(self, x: torch.Tensor) -> torch.Tensor:
+        """ẋ for a torch batch (B, D); differentiable."""
+        return self.query(x)[0]
+
+    def field_at(self, condition, batch: int) -> Field:
+        self.check_no_condition(condition)
+        return self.field
+
+    def chart_rollout(self, x, steps, dt, method, condition, latent_velocity=None) -> torch.Tensor:
+        """Integrated in the chart (exactly the ambient ODE mapped by the diffeomorphism Φ),
+        then decoded; ``latent_velocity`` (z ↦ ż) replaces f (the modulated skill's f̂)."""
+        self.check_no_condition(condition)
+        d = self.latent_dim
+
+        def velocity(u):
+            return self.chart_velocity(u, None if latent_velocity is None else latent_velocity(u[:, :d].contiguous()))
+        u = rollout(velocity, self.vae.chart_inverse(x), steps, dt, method)
+        return self.vae.chart(u.reshape(-1, self.dim)).reshape(u.shape)
+
+    def compile(self, tolerance: float = 1e-3) -> "LatentSkill":
+        """Compile the chart's two passes, u = Φ⁻¹(x) and the JVP of Φ, with ``torch.compile``
+        (cached on disk by torch); the latent field stays eager (for the certified ``metric``
+        model through ``MetricField.inference``: compiling its autograd passes was 7–45% off,
+        and its forward mode is slower). The compiled query is checked against the eager one
+        on the demonstrations and refused if any velocity differs by more than ``tolerance``
+        (relative; float32 round-off alone puts eager queries of the bundled skills up to
+        1.7e-4 from float64). Without a C++ compiler it fails clearly."""
+        x = torch.as_tensor(np.concatenate([p[::25] for p in self.dataset.positions]), dtype=self.dtype)
+        self.compiled, self.fast_latent = None, None
+        with torch.no_grad():
+            reference = self.query(x)[0]
+        try:
+            self.compiled = (torch.compile(self.vae.chart_inverse, dynamic=False),
+                             torch.compile(self.eager_push_forward, dynamic=False))
+            model = self.latent.model
+            if isinstance(model, MetricField):
+                with torch.no_grad():
+                    y_star = model.flow(model.target[None])
+                centre, scale = self.latent.center, self.latent.scale
+                self.fast_latent = lambda z: scale * model.inference((z - centre) / scale, y_star)
+            with torch.no_grad():
+                fast = torch.cat([self.query(row[None])[0] for row in x])
+        except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
+            self.compiled, self.fast_latent = None, None
+            raise NCDSError(f"torch.compile failed for this latent skill ({type(exc).__name__}: {exc}); "
+                            "run without compiling") from None
+        error = float(((fast - reference).norm(dim=-1) / reference.norm(dim=-1).clamp_min(1e-12)).max())
+        if not error <= tolerance:
+            self.compiled, self.fast_latent = None, None
+            raise NCDSError(f"the compiled query differs from the eager one by {error:.2e} (relative, "
+                            f"tolerance {tolerance:g}); run without compiling")
+        self.compile_error = error
+        return self
+
+    # Encoding, decoding, and the distance to the decoder's manifold.
+    def encode(self, x) -> np.ndarray:
+        """The latent code z = Unpad(Φ⁻¹(x)): (d,) or (B, d)."""
+        xt, single = self.states(x)
+        with torch.no_grad():
+            z = self.vae.encode(xt)[0].numpy().astype(np.float64)
+        return z[0] if single else z
+
+    def decode(self, z) -> np.ndarray:
+        """μ(z) in the dataset's units: (D,) or (B, D)."""
+        arr, single = as_states(z, self.latent_dim, "latent state")
+        with torch.no_grad():
+            x = self.vae.decode(torch.from_numpy(arr).to(self.dtype)).numpy().astype(np.float64)
+        return x[0] if single else x
+
+    def manifold_distance(self, x) -> np.ndarray:
+        """‖z_e‖ of Φ⁻¹(x): 0 on the decoder's manifold (flow units)."""
+        xt, single = self.states(x)
+        with torch.no_grad():
+            r = self.vae.encode(xt)[1].norm(dim=-1).numpy().astype(np.float64)
+        return r[0] if single else r
+
+    def transition(self, x0) -> dict:
+        """The transition phase from x0: how far off the manifold it starts, and how long
+        the latent field is held back (until ‖z_e‖ = r₀; exact, since ż_e = −k z_e)."""
+        r = float(np.max(np.atleast_1d(self.manifold_distance(x0))))
+        seconds = max(0.0, math.log(r / self.manifold_tolerance) / self.transition_rate) if r > 0 else 0.0
+        return {"manifold_distance": r, "tolerance": self.manifold_tolerance,
+                "rate": self.transition_rate, "seconds": seconds, "off_manifold": r > self.manifold_tolerance}
+
+    # Files: the latent field's skill nested, with the VAE and the transition.
+    def payload(self) -> dict:
+        return {"vae_config": self.vae.config.to_dict(),
+                "vae_state": {k: v.detach().cpu().float() for k, v in self.vae.state_dict().items()},
+                "latent": self.latent.to_dict(), "dataset": tensors_of(self.dataset.to_arrays()),
+                "metadata": self.metadata,
+                "transition": {"rate": self.transition_rate, "tolerance": self.manifold_tolerance},
+                **({"variance": self.variance.to_dict()} if self.variance is not None else {})}
+
+    @classmethod
+    def from_payload(cls, d: dict, path) -> "LatentSkill":
+        vae = LatentVAE(VAEConfig(**d["vae_config"]))
+        vae.load_state_dict(d["vae_state"])
+        variance = DecoderVariance.from_dict(d["variance"]) if "variance" in d else None
+        return cls(vae, Skill.from_payload(d["latent"], path), Dataset.from_arrays(arrays_of(d["dataset"])),
+                   d["metadata"], d["transition"], variance)

@@ -1,0 +1,77 @@
+"""The plain skill: one velocity field ẋ = f(x) learned in the demonstrations' space.
+
+It works in the dataset's units (LASA: mm, mm/s) and hides the model coordinates
+y = (x − c)/s of training: ẋ = s · f((x − c)/s), which leaves ∂f/∂x unchanged.
+"""
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from ncds_drake.data.dataset import Dataset, Scaling
+from ncds_drake.fields.build import build_field
+from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.base import Field, SkillBase, arrays_of, tensors_of
+
+
+class Skill(SkillBase, kind="plain"):
+    """A learned velocity field ẋ = f(x) in the demonstrations' units (any ``FieldConfig.model``)."""
+
+    def __init__(self, model, scaling: Scaling, dataset: Dataset, metadata: dict,
+                 train_config: dict | None = None):
+        self.model = model.eval()
+        self.scaling = scaling
+        self.dataset = dataset
+        self.metadata = dict(metadata)
+        self.train_config = dict(train_config or {})
+        self.sync_scaling()
+
+    def sync_scaling(self) -> None:
+        """Cache c and s in the model's dtype (after construction or a dtype change)."""
+        dtype = next(self.model.parameters()).dtype
+        self.center = torch.as_tensor(self.scaling.center, dtype=dtype)
+        self.scale = float(self.scaling.scale)
+
+    @property
+    def dim(self) -> int:
+        return self.model.config.dim
+
+    @property
+    def config(self) -> FieldConfig:
+        return self.model.config
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.center.dtype
+
+    @property
+    def target(self) -> np.ndarray:
+        """The equilibrium in the dataset's units (for ``anchor="learned"``, the initial x0)."""
+        return self.dataset.target.copy()
+
+    def to(self, dtype: torch.dtype) -> "Skill":
+        model = build_field(dataclasses.replace(self.config))
+        model.load_state_dict(self.model.state_dict())
+        return Skill(model.to(dtype), self.scaling, self.dataset, self.metadata, self.train_config)
+
+    def field(self, x: torch.Tensor) -> torch.Tensor:
+        """ẋ = s · f((x − c)/s) for a torch batch (B, D) in the dataset's units; differentiable."""
+        return self.scale * self.model((x - self.center) / self.scale)
+
+    def field_at(self, condition, batch: int) -> Field:
+        self.check_no_condition(condition)
+        return self.field
+
+    def payload(self) -> dict:
+        return {"model_config": self.config.to_dict(), "train_config": self.train_config,
+                "state_dict": {k: v.detach().cpu().float() for k, v in self.model.state_dict().items()},
+                "scaling": {"center": torch.as_tensor(self.scaling.center), "scale": float(self.scaling.scale)},
+                "dataset": tensors_of(self.dataset.to_arrays()), "metadata": self.metadata}
+
+    @classmethod
+    def from_payload(cls, d: dict, path) -> "Skill":
+        model = build_field(FieldConfig(**d["model_config"]))
+        model.load_state_dict(d["state_dict"])
+        scaling = Scaling(d["scaling"]["center"].numpy().astype(np.float64), float(d["scaling"]["scale"]))
+        return cls(model, scaling, Dataset.from_arrays(arrays_of(d["dataset"])), d["metadata"], d.get("train_config"))

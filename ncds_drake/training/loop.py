@@ -1,0 +1,129 @@
+"""Training: fit an NCDS to demonstrated velocities (velocity MSE, Adam, minibatches).
+
+The loss is L_vel = 1/N Σ ‖ẋ_i − f(x_i)‖² in model coordinates (paper Sec. NCDS), plus the
+regulariser's L_ε (``regularisation.py``; 0 for constant ε). Training
+stops early when the epoch loss has not improved for ``patience`` epochs, restores the
+best weights, and raises :class:`TrainingError` on a non-finite loss, so a failed run
+never reaches a skill file.
+"""
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.fields.integrate import rollout
+
+NODE_SEGMENT = 8  # samples per Neural-ODE training segment
+
+
+class TrainingError(NCDSError):
+    """Training diverged or produced no usable model."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (saved inside the skill file)."""
+
+    epochs: int = 300
+    batch_size: int = 128
+    lr: float = 3e-3
+    seed: int = 0
+    patience: int = 40          # epochs without relative improvement ≥ min_delta
+    min_delta: float = 1e-3
+    max_time: float = 0.0       # wall-clock budget in seconds; 0 means none
+    device: str = "cpu"
+    scale: bool = True          # train in scaled coordinates (remembered by the skill)
+    subsample: int = 4          # use every k-th demonstration sample
+    progress: bool = True
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "patience", "subsample"):
+            if int(getattr(self, name)) < 1:
+                raise NCDSError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not self.lr > 0:
+            raise NCDSError(f"lr must be > 0, got {self.lr}")
+        if self.max_time < 0:
+            raise NCDSError(f"max_time must be >= 0 seconds, got {self.max_time}")
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu`` by default; ``cuda`` only when asked for and present."""
+    if name == "cpu":
+        return torch.device("cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise NCDSError(f"device {name!r} was asked for, but no CUDA device is available; use --device cpu")
+        return torch.device(name)
+    raise NCDSError(f"unknown device {name!r}; expected 'cpu' or 'cuda[:N]'")
+
+
+def velocity_loss(model, x: torch.Tensor, xdot: torch.Tensor) -> Callable:
+    """L_vel + L_ε on a minibatch of samples (paper Sec. NCDS)."""
+    def batch_loss(idx):
+        return torch.mean((model(x[idx]) - xdot[idx]).pow(2).sum(-1)) + model.regularisation_loss(x[idx])
+    return batch_loss
+
+
+def segment_loss(model, starts: torch.Tensor, paths: torch.Tensor, dt: torch.Tensor) -> Callable:
+    """Neural-ODE loss: RK4 from each segment's start, positions matched along the segment."""
+    def batch_loss(idx):
+        pred = rollout(model, starts[idx], paths.shape[1], dt[idx])
+        return torch.mean((pred[:, 1:] - paths[idx]).pow(2).sum(-1))
+    return batch_loss
+
+
+def demo_segments(positions: list, times: list, length: int, stride: int):
+    """Windows of ``length`` + 1 samples (every ``stride``-th sample) from each demonstration."""
+    starts, paths, dts = [], [], []
+    for p, t in zip(positions, times):
+        p, t = p[::stride], t[::stride]
+        for i in range(0, len(p) - length):
+            starts.append(p[i])
+            paths.append(p[i + 1:i + 1 + length])
+            dts.append(np.mean(np.diff(t[i:i + 1 + length])))
+    return np.array(starts), np.array(paths), np.array(dts)[:, None]
+
+
+def fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
+    """Minimise ``batch_loss`` over minibatches of ``n`` samples; returns the loss history."""
+    generator = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 1e-2)
+    best, best_state, stale, losses = float("inf"), None, 0, []
+    start = time.perf_counter()
+    bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False, mininterval=0.5)
+    for _epoch in bar:
+        perm = torch.randperm(n, generator=generator)
+        total = 0.0
+        for idx in perm.split(cfg.batch_size):
+            loss = batch_loss(idx)
+            if not torch.isfinite(loss):
+                raise TrainingError(f"training diverged: the loss became {loss.item()} "
+                                    f"(try a smaller --lr than {cfg.lr})")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        epoch_loss = total / n
+        losses.append(epoch_loss)
+        sched.step()
+        bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
+        improved = best == float("inf") or epoch_loss < best - cfg.min_delta * abs(best)  # negative losses too (−ELBO)
+        if improved:
+            best, stale = epoch_loss, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+        if stale >= cfg.patience or (cfg.max_time and time.perf_counter() - start > cfg.max_time):
+            break
+    bar.close()
+    if best_state is None:
+        raise TrainingError("training produced no finite loss")
+    model.load_state_dict(best_state)
+    return {"losses": losses, "best_loss": best, "epochs": len(losses),
+            "seconds": time.perf_counter() - start}

@@ -1,0 +1,71 @@
+"""What every skill system shares: the measured ``state`` → ``velocity`` zero-order hold.
+
+Every skill kind becomes a LeafSystem (``skill_system.skill_system`` picks it) with the input ``state`` (D, the *measured* state)
+and the output ``velocity`` (D, ẋ in the skill's units), evaluated every 1/rate seconds and
+held between updates (zero-order hold), plus ``condition`` (a vector, or an
+``ImageRgba8U``) and ``obstacles`` inputs where the skill has them. Everything a system
+remembers between updates is discrete state in the Context, so two Simulators over one
+skill object never interfere. ``update_seconds`` (1) is the wall time of the last update.
+A state or result that is not finite stops the simulation with an error naming the time.
+"""
+
+import time
+
+import numpy as np
+import torch
+from pydrake.systems.framework import LeafSystem
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.validate import as_states
+
+#: Default update rates [Hz] by skill kind (a latent query costs milliseconds).
+DEFAULT_RATE = {"plain": 200.0, "latent": 100.0, "conditional": 30.0, "conditional-latent": 30.0, "modulated": 100.0}
+
+
+def checked_rate(rate: float) -> float:
+    if not (np.isfinite(rate) and rate > 0):
+        raise NCDSError(f"field rate must be a positive number of Hz, got {rate}")
+    return float(rate)
+
+
+def state_tensor(value, dim: int, dtype: torch.dtype) -> torch.Tensor:
+    """One measured state as a fresh (1, dim) tensor with standard strides (``as_states`` adds
+    the batch axis as a view, which torch.compile's guards would take for a new input layout)."""
+    x, _ = as_states(value, dim, "state")
+    return torch.from_numpy(x.copy()).to(dtype)
+
+
+class SkillSystem(LeafSystem):
+    """Base of the skill systems: the ``state`` → ``velocity`` zero-order hold (module docstring).
+
+    A subclass declares its extra ports and discrete states, then calls ``declare_updates``;
+    its ``query(context, x)`` returns {discrete state index: value} with the velocity's.
+    """
+
+    def __init__(self, skill, rate: float):
+        super().__init__()
+        self.skill, self.rate = skill, checked_rate(rate)
+        self._state = self.DeclareVectorInputPort("state", skill.dim)
+        self._velocity = self.DeclareDiscreteState(skill.dim)
+        self._seconds = self.DeclareDiscreteState(1)
+
+    def declare_updates(self) -> None:
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / self.rate, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self.DeclareStateOutputPort("velocity", self._velocity)
+        self.DeclareStateOutputPort("update_seconds", self._seconds)
+
+    def query(self, context, x: torch.Tensor) -> dict:
+        raise NotImplementedError
+
+    def _update(self, context, discrete_state):
+        start = time.perf_counter()
+        try:
+            values = self.query(context, state_tensor(self._state.Eval(context), self.skill.dim, self.skill.dtype))
+            if not all(np.all(np.isfinite(v)) for v in values.values()):
+                raise NCDSError("the skill's output is not finite")
+        except NCDSError as exc:
+            raise RuntimeError(f"{type(self).__name__} at t={context.get_time():.3f} s: {exc}") from None
+        for index, value in values.items():
+            discrete_state.get_mutable_vector(index).SetFromVector(value)
+        discrete_state.get_mutable_vector(self._seconds).SetAtIndex(0, time.perf_counter() - start)

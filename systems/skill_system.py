@@ -1,0 +1,24 @@
+"""The one way a skill enters a Drake Diagram: ``skill_system(skill, rate)`` (``skill_base``)."""
+
+from ncds_drake.systems.conditional_system import ConditionalSkillSystem
+from ncds_drake.systems.field_system import VelocityFieldSystem
+from ncds_drake.systems.latent_system import LatentSkillSystem
+from ncds_drake.systems.safety_system import ModulatedSkillSystem
+from ncds_drake.systems.skill_base import DEFAULT_RATE, SkillSystem
+
+
+def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False) -> SkillSystem:
+    """The LeafSystem for ``skill`` of any kind, updated ``rate`` times a second (default by
+    kind, ``DEFAULT_RATE``): ``VelocityFieldSystem`` (plain), ``LatentSkillSystem`` (latent;
+    also ``latent_state``, ``manifold_distance``), ``ConditionalSkillSystem`` (conditional
+    and conditional-latent: a ``condition`` input, ``hold`` = ``first`` or ``live``) or
+    ``ModulatedSkillSystem`` (modulated: an ``obstacles`` input). ``compile`` puts a
+    latent or modulated skill's query through ``torch.compile``."""
+    rate = DEFAULT_RATE.get(skill.kind, 100.0) if rate is None else rate
+    if skill.kind == "modulated":
+        return ModulatedSkillSystem(skill, rate, compile=compile)
+    if skill.is_conditional:
+        return ConditionalSkillSystem(skill, rate, hold)
+    if skill.is_latent:
+        return LatentSkillSystem(skill, rate, compile=compile)
+    return VelocityFieldSystem(skill, rate)

@@ -1,0 +1,158 @@
+"""The skill chain on top of a station: state → skill → command → controller → torques.
+
+``add_skill_chain(builder, station, skill)`` wires, by the scenario's space,
+
+- planar: ``EndEffectorState`` (tcp_pose → x) → skill → [``ModulationSystem`` around the
+  cylinders] → ``EndEffectorCommand`` → ``CartesianImpedanceController`` (in-plane stiffness
+  0: the field alone steers; height and orientation held);
+- pose: ``PoseState`` → skill → ``PoseCommand`` → ``CartesianImpedanceController`` (all
+  stiffness 0, a stiff velocity-tracking damping). With a safety region the skill is the
+  latent skill modulated by its ``SafetyField`` and reads the station's ``obstacles`` (world
+  centres − c_W); with a camera it reads the ``camera_image`` (and a drop skill follows once
+  the grasp is reached, through ``PhaseSwitch``);
+- joint: ``JointState`` → skill → ``JointVelocityController`` (inverse dynamics).
+
+The skill is always evaluated at the *measured* state, so a push is answered by the field.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.primitives import AffineSystem
+
+from ncds_drake.errors import NCDSError
+from ncds_drake.safety.field import SafetyConfig, SafetyField
+from ncds_drake.safety.modulation import Cylinder, check_free
+from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance
+from ncds_drake.skills.modulated import ModulatedSkill
+from ncds_drake.systems.controller import CartesianImpedanceController, ImpedanceGains
+from ncds_drake.systems.end_effector import EndEffectorCommand, EndEffectorState
+from ncds_drake.systems.joint import JointState
+from ncds_drake.systems.joint_control import JointVelocityController, JointVelocityGains
+from ncds_drake.systems.modulation_system import ModulationSystem
+from ncds_drake.systems.phase_switch import PhaseSwitch
+from ncds_drake.systems.pose import PoseCommand, PoseState
+from ncds_drake.systems.skill_system import skill_system
+from ncds_drake.systems.stations.panda import TCP_FRAME
+from ncds_drake.systems.stations.scenario import Planar, Pose
+from ncds_drake.systems.stations.station import R_DRAWING, Station
+
+# In-plane stiffness 0: the field alone steers in the table plane, through a stiff
+# velocity-tracking damping (designed as for 3000 N/m); height and orientation are held
+# by Franka's usual 300 N/m and 20 N·m/rad.
+DRAWING_GAINS = ImpedanceGains(translational_stiffness=(0.0, 0.0, 300.0), damping_reference_translational=3000.0)
+# Zero stiffness on all six axes: the field alone steers. The damping is designed as for a
+# 3000 N/m and 300 N·m/rad spring, so that the hand tracks the field's velocity within a
+# few tens of milliseconds.
+POSE_GAINS = ImpedanceGains(translational_stiffness=(0.0, 0.0, 0.0), rotational_stiffness=(0.0, 0.0, 0.0),
+                            damping_reference_translational=3000.0, damping_reference_rotational=300.0)
+
+
+@dataclass
+class Chain:
+    """What ``add_skill_chain`` added: the skill it runs (for a safety region: the modulated
+    one), its systems by name, and the output ports worth logging."""
+
+    skill: object
+    systems: dict = field(default_factory=dict)
+    ports: dict = field(default_factory=dict)
+
+
+def safety_skill(station: Station, skill) -> ModulatedSkill:
+    """The latent skill inside the station's safety region (a ModulatedSkill as given, if it
+    has as many obstacles), its obstacles in skill coordinates o_W − c_W."""
+    spheres, c = station.spheres, np.asarray(station.skill_map.centre_W)
+    if skill.kind == "modulated":
+        if len(skill.field.obstacles) != len(spheres.centres):
+            raise NCDSError(f"the modulated skill has {len(skill.field.obstacles)} obstacle(s), the scenario "
+                            f"{len(spheres.centres)}")
+        return skill.bind(spheres.centres - c)
+    obstacles = [GaussianObstacle(tuple(o - c), float(r), float(w))
+                 for o, r, w in zip(spheres.centres, spheres.radii, spheres.weights)]
+    variance = skill.variance if skill.variance is not None else fit_decoder_variance(skill)
+    config = SafetyConfig(tangential=station.scenario.space.tangential)
+    return ModulatedSkill(SafetyField(skill, obstacles, config, variance=variance))
+
+
+def field_rate(scenario, skill) -> float:
+    return scenario.latent_field_rate if skill.is_latent else scenario.field_rate
+
+
+def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
+    """Add the chain for ``skill`` (and, in a vision scenario, the ``drop`` skill) on top of
+    ``station`` (its diagram already in ``builder``); returns the :class:`Chain`."""
+    sc, sp, st = station.scenario, station.scenario.space, station.diagram
+    plant_state, tcp_pose = st.GetOutputPort("plant_state"), st.GetOutputPort("tcp_pose")
+    compile = sc.compile and skill.is_latent
+    if isinstance(sp, Pose) and sp.obstacles:
+        skill = safety_skill(station, skill)
+    chain = Chain(skill)
+    add = lambda name, system: chain.systems.setdefault(name, builder.AddNamedSystem(name, system))  # noqa: E731
+    if isinstance(sp, Planar):
+        state = add("skill_state", EndEffectorState(station.skill_map)).GetOutputPort("state")
+        builder.Connect(tcp_pose, chain.systems["skill_state"].get_input_port())
+    elif isinstance(sp, Pose):
+        state = add("skill_state", PoseState(station.skill_map)).GetOutputPort("state")
+        builder.Connect(tcp_pose, chain.systems["skill_state"].get_input_port())
+    else:
+        state = add("skill_state", JointState(station.plant)).GetOutputPort("state")
+        builder.Connect(plant_state, chain.systems["skill_state"].get_input_port())
+
+    hold = sc.vision.hold if sc.vision is not None else "first"
+    fieldsys = add("skill", skill_system(skill, field_rate(sc, skill), hold=hold, compile=compile))
+    builder.Connect(state, fieldsys.GetInputPort("state"))
+    velocity = fieldsys.GetOutputPort("velocity")
+    if skill.kind == "modulated":
+        n = skill.obstacle_size
+        offset = np.tile(np.asarray(station.skill_map.centre_W), n // 3)
+        to_skill = add("obstacles_in_skill_frame", AffineSystem(np.zeros((0, 0)), np.zeros((0, n)), np.zeros(0),
+                                                                np.zeros((n, 0)), np.eye(n), -offset))
+        builder.Connect(st.GetOutputPort("obstacles"), to_skill.get_input_port())
+        builder.Connect(to_skill.get_output_port(), fieldsys.GetInputPort("obstacles"))
+    if sc.vision is not None:
+        builder.Connect(st.GetOutputPort("camera_image"), fieldsys.GetInputPort("condition"))
+        if drop is not None:
+            dropsys = add("drop_skill", skill_system(drop, sc.field_rate, hold="first"))
+            builder.Connect(st.GetOutputPort("camera_image"), dropsys.GetInputPort("condition"))
+            builder.Connect(state, dropsys.GetInputPort("state"))
+            switch = add("phase_switch", PhaseSwitch(6, 1.0 / sc.field_rate))
+            builder.Connect(state, switch.GetInputPort("state"))
+            builder.Connect(velocity, switch.GetInputPort("grasp_velocity"))
+            builder.Connect(fieldsys.GetOutputPort("equilibrium"), switch.GetInputPort("grasp_equilibrium"))
+            builder.Connect(dropsys.GetOutputPort("velocity"), switch.GetInputPort("drop_velocity"))
+            velocity = switch.GetOutputPort("velocity")
+            chain.ports["phase"] = switch.GetOutputPort("phase")
+    if isinstance(sp, Planar) and sp.obstacles:
+        tm = station.skill_map
+        cylinders = [Cylinder(center=tm.to_skill(np.r_[xy, 0.0]), radius=r / tm.scale, margin=m / tm.scale)
+                     for xy, r, _h, m in station.cylinders]
+        check_free(cylinders, np.stack([station.x_start, skill.target]), "start and target")
+        mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity))
+        builder.Connect(state, mod.GetInputPort("state"))
+        builder.Connect(velocity, mod.GetInputPort("velocity"))
+        velocity = mod.GetOutputPort("velocity")
+
+    if isinstance(sp, Planar) or isinstance(sp, Pose):
+        if isinstance(sp, Planar):
+            cmd = add("command", EndEffectorCommand(station.skill_map, R_DRAWING))
+            gains = DRAWING_GAINS
+        else:
+            target = skill.tasks[sc.vision.position].target if sc.vision is not None else skill.target
+            cmd = add("command", PoseCommand(target, station.skill_map))
+            builder.Connect(state, cmd.GetInputPort("state"))
+            gains = POSE_GAINS
+        ctrl = add("controller", CartesianImpedanceController(station.plant, TCP_FRAME, gains, q_nominal=station.q0))
+        builder.Connect(velocity, cmd.GetInputPort("velocity"))
+        builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))
+        builder.Connect(cmd.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
+    else:
+        ctrl = add("controller", JointVelocityController(station.plant, JointVelocityGains(sp.velocity_gain)))
+        builder.Connect(velocity, ctrl.GetInputPort("desired_velocity"))
+    builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
+    builder.Connect(ctrl.GetOutputPort("torque"), st.GetInputPort("actuation"))
+    chain.ports.update({"state": state, "velocity": velocity, "saturated": ctrl.GetOutputPort("saturated"),
+                        "update_seconds": fieldsys.GetOutputPort("update_seconds")})
+    for name in ("manifold_distance", "latent_state", "safety", "task_probabilities", "equilibrium"):
+        if fieldsys.HasOutputPort(name):
+            chain.ports[name] = fieldsys.GetOutputPort(name)
+    return chain
