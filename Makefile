@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.ncds-drake-installed
 DEMO   ?= demo_output
 SHAPE  ?= Angle
 
-.PHONY: install test test-all demo bench skill clean
+.PHONY: install test test-all lint demo bench figures skill clean
 
 install: $(STAMP)
 
@@ -22,6 +22,9 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ''
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check ncds_drake systems tests benchmarks examples
 
 # The default LASA skill twice: the default `target` anchor (provably reaches the target)
 # and the paper's `learned` anchor (more flexible, no such guarantee); see README.
@@ -42,9 +45,13 @@ demo: $(STAMP)
 	$(VENV)/bin/ncds-drake simulate --skill models/skills/reach.skill --scenario safety_region \
 	  --html $(DEMO)/safety_region.html --json $(DEMO)/safety_region.json
 	$(VENV)/bin/ncds-drake plot models/skills/lasa_target.skill --out $(DEMO)/lasa_target
-	$(VENV)/bin/ncds-drake simulate --skill models/skills/vision_grasp.skill --drop models/skills/vision_drop.skill \
-	  --scenario vision_grasp --position 2 --html $(DEMO)/vision_grasp.html --json $(DEMO)/vision_grasp.json
+	$(VENV)/bin/ncds-drake simulate --skill models/skills/vision_grasp.skill --scenario vision_grasp \
+	  --html $(DEMO)/vision_grasp.html --json $(DEMO)/vision_grasp.json
 	@echo "demo written to $(DEMO)/ (open $(DEMO)/draw_lasa.html, full_pose.html, joint_space.html, safety_region.html, vision_grasp.html for the replays)"
+
+# The README's picture (docs/figures/draw_lasa.png, and a replay still with a headless Chromium).
+figures: $(STAMP)
+	$(PY) examples/front_figure.py
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_speed.py

@@ -16,8 +16,8 @@ import argparse
 import json
 
 import numpy as np
-
 from _common import DOCS, table, write_report
+
 from ncds_drake.data import load_lasa
 from ncds_drake.evaluation.evaluate import accuracy, extent
 from ncds_drake.evaluation.metrics import enlarge, grid_points

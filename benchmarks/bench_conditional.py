@@ -25,11 +25,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import table, write_report  # noqa: E402
 
-from ncds_drake.plots.conditional import plot_conditional_toy_example, plot_target_generalisation  # noqa: E402
 from ncds_drake.data.conditional import TARGET_GRID  # noqa: E402
 from ncds_drake.data.vision import load_vision_set  # noqa: E402
 from ncds_drake.evaluation.metrics import paper_dtwd  # noqa: E402
+from ncds_drake.plots.conditional import plot_conditional_toy_example, plot_target_generalisation  # noqa: E402
 from ncds_drake.skills.plain import Skill  # noqa: E402
+from ncds_drake.systems import load_scenario, simulate  # noqa: E402
 from ncds_drake.systems.stations.panda import models_dir  # noqa: E402
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "conditional"
@@ -39,7 +40,7 @@ HORIZON = 3000          # rollout steps (LASA dt ≈ 3 ms: about 9 s, twice a de
 
 def max_rate(skill, x, condition) -> float:
     """The largest eigenvalue of sym ∂f/∂x at the points x (realized field)."""
-    J = skill.jacobian(x, condition)
+    J = skill.jacobian(x, condition=condition)
     return float(np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1))).max())
 
 
@@ -55,7 +56,7 @@ def target_generalisation(sk) -> tuple[list, dict]:
     targets = np.array([t for _, t in cases], dtype=float)
     n = len(x0)
     starts = (x0[None] + targets[:, None]).reshape(-1, 2)           # every target's 7 starts in one batch
-    all_paths = sk.rollout(starts, HORIZON, np.repeat(targets, n, axis=0)).reshape(len(cases), n, HORIZON + 1, 2)
+    all_paths = sk.rollout(starts, HORIZON, condition=np.repeat(targets, n, axis=0)).reshape(len(cases), n, HORIZON + 1, 2)
     rows = []
     for (kind, _), t, paths in zip(cases, targets, all_paths):
         err = np.linalg.norm(paths[:, -1] - t, axis=1)
@@ -87,8 +88,8 @@ def contraction_per_task(skills: dict, points: int = 400) -> list:
             x = rng.uniform(lo, hi, (points, sk.dim))
             cond = (vision.images[np.flatnonzero(vision.labels == k)[0]] if sk.condition_config.kind == "image"
                     else sk.condition_of(k))
-            Jh = sk.jacobian_hat(x, cond)
-            J = sk.jacobian(x, cond)
+            Jh = sk.jacobian_hat(x, condition=cond)
+            J = sk.jacobian(x, condition=cond)
             realized = np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1))).max(axis=1)
             rows.append({"skill": name, "task": sk.task_names[k],
                          "designed_max": float(np.linalg.eigvalsh(0.5 * (Jh + Jh.transpose(0, 2, 1))).max()),
@@ -98,8 +99,8 @@ def contraction_per_task(skills: dict, points: int = 400) -> list:
 
 def switched_rollout(sk, x0, first, second, steps_first: int, steps_second: int) -> np.ndarray:
     """Rollout at ``first`` for ``steps_first`` steps, then at ``second``: (B, T, D)."""
-    a = sk.rollout(x0, steps_first, first)
-    b = sk.rollout(a[:, -1], steps_second, second)
+    a = sk.rollout(x0, steps_first, condition=first)
+    b = sk.rollout(a[:, -1], steps_second, condition=second)
     return np.concatenate([a, b[:, 1:]], axis=1)
 
 
@@ -133,7 +134,7 @@ def shape_reproduction(sk) -> list:
     rows = []
     for k, task in enumerate(sk.tasks):
         x0 = np.stack([p[0] for p in task.positions])
-        paths = sk.rollout(x0, HORIZON, sk.condition_of(k))
+        paths = sk.rollout(x0, HORIZON, condition=sk.condition_of(k))
         own = np.mean([paper_dtwd(p, d) for p, d in zip(paths, task.positions)])
         other = np.mean([paper_dtwd(p, d) for p, d in zip(paths, sk.tasks[1 - k].positions)])
         rows.append({"condition": float(sk.condition_of(k)[0]), "shape": sk.task_names[k], "own_dtwd_mm": float(own),
@@ -165,13 +166,18 @@ def image_labels(grasp) -> dict:
     return out
 
 
+def vision_scenario(duration: float, **options):
+    """The bundled vision_grasp scenario with its vision options replaced (no drop skill unless given)."""
+    import dataclasses
+    sc = load_scenario("vision_grasp")
+    return dataclasses.replace(sc, duration=duration, vision=dataclasses.replace(sc.vision, drop_skill="", **options))
+
+
 def vision_runs(grasp, drop, runs: int, hold: str, duration: float) -> list:
-    from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
     rows = []
     for pos in range(3):
         for seed in range(runs):
-            r = run_vision_grasp(build_vision_grasp(grasp, drop, position=pos, seed=1000 * pos + seed,
-                                                    duration=duration, hold=hold))
+            r = simulate(vision_scenario(duration, position=pos, seed=1000 * pos + seed, hold=hold), grasp, drop=drop)
             rows.append({k: r.get(k) for k in ("position", "reached_right_object", "went_to", "grasp_error_mm",
                                                 "predicted_at_start", "probability_true_min", "grasp_seconds",
                                                 "drop_final_error_mm", "real_time_factor")})
@@ -181,14 +187,13 @@ def vision_runs(grasp, drop, runs: int, hold: str, duration: float) -> list:
 
 def swap_runs(grasp, runs: int) -> list:
     """The object 'moved' mid-grasp (the image swapped for one of another position)."""
-    from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
     rows = []
     for hold in ("live", "first"):
         for t_swap in (0.5, 1.5, 2.5):
             for seed in range(runs):
                 a, b = seed % 3, (seed + 1 + seed // 3) % 3
-                r = run_vision_grasp(build_vision_grasp(grasp, position=a, seed=50 + seed, duration=8.0, hold=hold,
-                                                        swap=(t_swap, b)))
+                r = simulate(vision_scenario(8.0, position=a, seed=50 + seed, hold=hold, swap_time=t_swap,
+                                             swap_position=b), grasp)
                 rows.append({"hold": hold, "swap_s": t_swap, "from": a, "to": b, "went_to": r["went_to"],
                              "reached_new": r["reached_right_object"], "grasp_error_mm": r["grasp_error_mm"]})
                 print("swap", rows[-1], flush=True)
@@ -223,7 +228,7 @@ def loop_timing(grasp, repeats: int = 200) -> dict:
         t0 = time.perf_counter()
         image = rgb_of(cam.color_image_output_port().Eval(cctx))
         t1 = time.perf_counter()
-        encoded, x_star = grasp.encode(image)
+        encoded, x_star = grasp.encode_condition(image)
         t2 = time.perf_counter()
         grasp.velocity_at(x, encoded, x_star)
         t3 = time.perf_counter()
@@ -258,7 +263,8 @@ def main() -> int:
     swaps = swap_runs(grasp, 3 if quick else 6)
     contraction = contraction_per_task({"lasa_target": target_sk, "lasa_shape": shape_sk, "vision_grasp": grasp,
                                         "vision_drop": drop})
-    results = {"contraction": contraction, "swaps": swaps, "generalisation": gen, "generalisation_rows": gen_rows, "switch": switch, "shapes": shapes,
+    results = {"contraction": contraction, "swaps": swaps, "generalisation": gen, "generalisation_rows": gen_rows,
+               "switch": switch, "shapes": shapes,
                "labels": labels, "timing": timing, "vision_first": first, "vision_live": live,
                "seconds": time.perf_counter() - started}
     (OUT / "results.json").write_text(json.dumps(results, indent=1))

@@ -10,6 +10,7 @@ Run: python benchmarks/bench_latent.py
 import argparse
 
 from _common import write_report
+
 from ncds_drake.experiments.registry import timing_table
 from ncds_drake.experiments.task import Task
 from ncds_drake.experiments.timing import CASES, time_task

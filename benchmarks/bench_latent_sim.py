@@ -9,16 +9,15 @@ Run: python benchmarks/bench_latent_sim.py [--duration 10]
 """
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
 import torch
-
 from _common import table, write_report
-from ncds_drake.skills.plain import Skill
-from ncds_drake.systems.joint_station import build_joint_station, run_joint
-from ncds_drake.systems.pose import build_pose_station, run_pose
-from ncds_drake.systems.simulate import LATENT_FIELD_RATE
+
+from ncds_drake.skills import load_skill
+from ncds_drake.systems import load_scenario, simulate
 
 SKILLS = Path(__file__).resolve().parent.parent / "models" / "skills"
 
@@ -27,23 +26,23 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--demos", type=int, nargs="*", default=[0, 3, 6])
-    p.add_argument("--rate", type=float, help="latent field rate [Hz] (default: the scenario's, LATENT_FIELD_RATE)")
+    p.add_argument("--rate", type=float, help="latent field rate [Hz] (default: the scenario's latent_field_rate)")
     a = p.parse_args()
     torch.set_num_threads(1)
     rows = []
     for name, file in (("full_pose", "pose.skill"), ("joint_space", "panda_v.skill")):
-        skill = Skill.load(SKILLS / file)
+        skill = load_skill(SKILLS / file)
         start = time.perf_counter()
         skill.compile()
         compile_s = time.perf_counter() - start
-        rate = a.rate or LATENT_FIELD_RATE[name]
+        scenario = load_scenario(name)
+        rate = a.rate or scenario.latent_field_rate
         for demo in a.demos:
+            r = simulate(dataclasses.replace(scenario, latent_field_rate=rate, start_demo=demo), skill, a.duration)
             if name == "full_pose":
-                r = run_pose(build_pose_station(skill, a.duration, rate, start_demo=demo))
                 error = f"{r['final_position_error_mm']:.2f} mm, {r['final_orientation_error_deg']:.2f}°"
                 ok = None
             else:
-                r = run_joint(build_joint_station(skill, a.duration, rate, start_demo=demo))
                 error = f"{r['final_tcp_error_mm']:.2f} mm (joints {r['final_joint_error_rad']:.4f} rad)"
                 ok = r["final_tcp_error_mm"] <= 5.0
             rtf = r["real_time_factor"]

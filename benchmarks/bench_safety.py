@@ -33,11 +33,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from _common import machine, table, write_report
+
+from ncds_drake.latent.manifold import project_to_manifold
 from ncds_drake.plots import safety as sp
-from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance, geodesic
-from ncds_drake.safety.field import Guide, SafetyConfig, SafetyField
+from ncds_drake.safety.calibration import boundary_error, boundary_points, calibrate, paper_recipe
+from ncds_drake.safety.field import SafetyConfig, SafetyField
+from ncds_drake.safety.guides import Guide, RowGuide, side_geodesic, start_geodesics
+from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance
+from ncds_drake.skills import ModulatedSkill
 from ncds_drake.skills.plain import Skill
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,19 +89,6 @@ def convex_obstacle(skill, codes, frac: float = 0.5, relative_radius: float = 0.
     return GaussianObstacle(tuple(skill.decode(z)[:3]), relative_radius * position_diagonal(skill))
 
 
-def project_to_manifold(skill, points: np.ndarray, z0: np.ndarray, iterations: int = 300) -> np.ndarray:
-    """Latent codes whose decoded positions are nearest ``points`` (K, 3): Adam on
-    ‖μ_P(z) − p‖² from z0 (K, d)."""
-    target = torch.as_tensor(points, dtype=skill.dtype)
-    z = torch.as_tensor(z0, dtype=skill.dtype).clone().requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=0.02)
-    for _ in range(iterations):
-        opt.zero_grad()
-        ((skill.vae.decode(z)[:, :3] - target) ** 2).sum().backward()
-        opt.step()
-    return z.detach().double().numpy()
-
-
 def concave_obstacles(skill, codes, frac: float = 0.3, relative_arc: float = 0.1, count: int = 8,
                       spread: float = 80.0, relative_radius: float = 0.4):
     """Spheres on a crescent in the decoded manifold: with p = μ_P(z) the middle demo's position
@@ -130,88 +121,10 @@ def concave_obstacles(skill, codes, frac: float = 0.3, relative_arc: float = 0.1
     return obstacles, z, v, w, float(np.mean(np.linalg.norm(z_centres - z, axis=1)))
 
 
-def resample(polyline: np.ndarray, nodes: int) -> np.ndarray:
-    """``nodes`` points evenly spaced by arc length along a polyline."""
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))]
-    t = np.linspace(0.0, s[-1], nodes)
-    return np.stack([np.interp(t, s, polyline[:, i]) for i in range(polyline.shape[1])], axis=1)
-
-
-def side_geodesic(field, z0, side: float, z, v, w, R, weight: float, points: int = 24, iterations: int = 120):
-    """A geodesic of the pullback metric with the field's obstacles from z0 to the target's
-    code, forced to one side (side = +1: left of the flow, −1: right) by its initial path
-    z0 → z + 1.8R·side·w → z + R(1.5v + 1.8·side·w) → target. The obstacles enter with
-    ``weight`` (the field's own are w = 10: their metric only triples a length inside, and a
-    short cut through the obstacle then beats going around). Returns (path, Riemannian length
-    under the field's own metric, clearance: the smallest decoded distance to a sphere's
-    surface along the path, negative if it cuts through one)."""
-    zt = field.skill.encode(field.skill.target)
-    metric = field.metric.with_obstacles([GaussianObstacle(o.center, o.radius, weight) for o in field.obstacles])
-    via = [z + 1.8 * R * side * w, z + R * (1.5 * v + 1.8 * side * w)]
-    init = resample(np.stack([z0, *via, zt]), points + 1)
-    path = geodesic(metric.energy, z0, zt, points=points, iterations=iterations, initial=init)
-    x = field.skill.decode(resample(path, 8 * points))[:, :3]
-    clearance = min(float(o.distance(x).min()) for o in field.obstacles)
-    return path, field.metric.length(torch.as_tensor(path, dtype=torch.float32)), clearance
-
-
-
-class RowGuide:
-    """One geodesic guide per batch row, with ``safety.Guide``'s ``direction``: row i of every
-    evaluation (the rollout keeps its batch's row order) points to the node after the one of
-    path i nearest to it. paths: (B, N + 1, d)."""
-
-    def __init__(self, paths: np.ndarray):
-        self.paths = torch.as_tensor(np.asarray(paths), dtype=torch.float32)
-
-    def direction(self, z: torch.Tensor) -> torch.Tensor:
-        nearest = ((z.to(self.paths.dtype)[:, None, :] - self.paths) ** 2).sum(-1).argmin(dim=-1)
-        ahead = self.paths[torch.arange(len(z)), (nearest + 1).clamp(max=self.paths.shape[1] - 1)]
-        return ahead.to(z.dtype) - z
-
-
-def start_geodesics(field, z0: np.ndarray, frame, weight: float, points: int = 12, iterations: int = 80):
-    """Per start, the geodesic from its code to the target's, on each side of the obstacle set
-    (initial paths as ``side_geodesic``), all starts at once: ``riemann.geodesic`` on the summed
-    energy of the batch of polylines (each start's own energy; Adam acts per coordinate).
-    The side kept per start: the shorter under the field's own metric among those that clear
-    every sphere (the shorter of both if neither does). Returns (paths (B, points + 1, d),
-    sides (B,) of ±1, clears (B,) bool)."""
-    _, z, v, w, R = frame
-    zt = field.skill.encode(field.skill.target)
-    heavy = field.metric.with_obstacles([GaussianObstacle(o.center, o.radius, weight) for o in field.obstacles])
-    B, d = z0.shape
-
-    def energy_of(metric):
-        def energy(path):                              # (points + 1, B, d) → Σ_b E_b
-            dz = path[1:] - path[:-1]
-            M = metric.metric((0.5 * (path[1:] + path[:-1])).reshape(-1, d)).reshape(*dz.shape, d)
-            return len(dz) * torch.einsum("nbi,nbij,nbj->", dz, M, dz)
-        return energy
-
-    out = {}
-    for side in (1.0, -1.0):
-        via = [z + 1.8 * R * side * w, z + R * (1.5 * v + 1.8 * side * w)]
-        init = np.stack([resample(np.stack([a, *via, zt]), points + 1) for a in z0], axis=1)
-        path = geodesic(energy_of(heavy), z0, np.tile(zt, (B, 1)), points=points, iterations=iterations,
-                        initial=init)
-        pt = torch.as_tensor(path, dtype=torch.float32)
-        dz = pt[1:] - pt[:-1]
-        with torch.no_grad():
-            M = field.metric.metric((0.5 * (pt[1:] + pt[:-1])).reshape(-1, d)).reshape(*dz.shape, d)
-        length = torch.sqrt(torch.einsum("nbi,nbij,nbj->nb", dz, M, dz).clamp_min(0)).sum(0).numpy()
-        fine = np.stack([resample(path[:, b], 4 * points) for b in range(B)])
-        x = field.skill.decode(fine.reshape(-1, d))[:, :3]
-        clear = (np.min([o.distance(x) for o in field.obstacles], axis=0).reshape(B, -1).min(axis=1) > 0)
-        out[side] = (np.transpose(path, (1, 0, 2)), length, clear)
-    (pl, ll, cl), (pr, lr, cr) = out[1.0], out[-1.0]
-    left = np.where(cl == cr, ll <= lr, cl)
-    return np.where(left[:, None, None], pl, pr), np.where(left, 1.0, -1.0), np.where(left, cl, cr)
-
 def convex_frame(field, k: int, z, v, w):
     """(z0, R) for a guide around obstacle k (convex): R is 1.2 × the median latent distance
     from its code to its boundary (``SafetyField`` calibration rays), z0 = z − 2Rv upstream."""
-    zc, zb = field._boundary_points(field.obstacles[k], 16, 3.0)
+    zc, zb = boundary_points(field, field.obstacles[k], 16, 3.0)
     R = 1.2 * float(np.median(np.linalg.norm(zb - zc, axis=1)))
     return z - 2.0 * R * v, R
 
@@ -243,7 +156,7 @@ def roll(field, x: np.ndarray, keep: np.ndarray, steps: int, dt: float) -> np.nd
     """Modulated ambient rollouts of the kept starts, padded to all N rows with copies of the
     first kept start (one batch size for the compiled field): (kept, steps + 1, D)."""
     batch = np.where(keep[:, None], x, x[np.argmax(keep)])
-    return field.rollout(batch, steps, dt)[keep]
+    return ModulatedSkill(field).rollout(batch, steps, dt=dt)[keep]
 
 
 def outcome(skill, obstacles, paths: np.ndarray, dt: float, stuck_speed: float) -> dict:
@@ -301,42 +214,6 @@ def diagnose(field, off_field, code: np.ndarray, entered: bool) -> dict:
             "cause": cause}
 
 # Calibration: the per-cause α against the paper's single α.
-def paper_recipe(field, k: int, grid_z: torch.Tensor, rays: int = 16, reach: float = 3.0, alpha=None):
-    """The paper's recipe (appendix alpha) for obstacle k: V̄ = V/V_max on the latent grid
-    (the full metric, J_μ and J_σ terms, the field's obstacles), S = α/V̄, α = ρ × the median
-    V̄ on the true boundary (unless given). Along the calibration rays from the obstacle's
-    code, the first S = ρ crossing (march of 64 samples out to 3× the boundary, then bisection)
-    and its decoded radius ‖μ_P − o‖/r (NaN where the ray never crosses). Returns (α, ratios)."""
-    o, rho = field.obstacles[k], field.config.rho
-    with torch.no_grad():
-        v_max = float(field.metric.volume(grid_z).max())
-
-        def s_of(zz, a):
-            return a * v_max / field.metric.volume(torch.as_tensor(zz, dtype=torch.float32)).numpy()
-
-        zc = field._obstacle_code(o)
-        dirs = field._ray_points(zc, rays)
-        tb = field._bisect(lambda zz: field._decoded_distance(o, zz) - o.radius, zc, dirs, 0.0, reach)
-        dirs, tb = dirs[np.isfinite(tb)], tb[np.isfinite(tb)]          # rays that meet the true boundary
-        rays = len(dirs)
-        if alpha is None:
-            zb = torch.as_tensor(zc + tb[:, None] * dirs, dtype=torch.float32)
-            alpha = rho * float(np.median(field.metric.volume(zb).numpy() / v_max))
-        ts = np.linspace(0.0, 3.0, 65)[:, None] * tb[None, :]                # (65, rays)
-        S = np.stack([s_of(zc + t[:, None] * dirs, alpha) for t in ts])
-        first = np.argmax(S >= rho, axis=0)                                  # first sample at or above ρ
-        crosses = (S >= rho).any(axis=0) & (first > 0)
-        j = np.arange(rays)
-        lo, hi = ts[np.maximum(first - 1, 0), j], ts[first, j]
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            below = s_of(zc + mid[:, None] * dirs, alpha) < rho
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        ratios = field._decoded_distance(o, zc + 0.5 * (lo + hi)[:, None] * dirs) / o.radius
-        ratios = np.where(crosses, ratios, np.nan)
-    return alpha, ratios
-
-
 def worst(ratios) -> float:
     """max |ratio − 1| (inf if a ray never crossed)."""
     r = np.asarray(ratios, dtype=np.float64)
@@ -359,11 +236,12 @@ def timing_case(label: str, skill, repeats: int, eager_repeats: int) -> dict:
     diag = float(np.linalg.norm(span.max(axis=0) - span.min(axis=0)))
     centre = skill.decode(skill.encode(x))[:3] + 0.02 * diag * np.array([1.0, 0.0, 0.0])
     field = SafetyField(skill, [GaussianObstacle(tuple(centre), 0.05 * diag)], variance=variance)
-    field.calibrate()
+    calibrate(field)
+    modulated = ModulatedSkill(field)
     xt = torch.as_tensor(x[None], dtype=skill.dtype)
     out = {"case": label, "D": skill.dim, "d": skill.latent_dim}
     with torch.no_grad():
-        out["eager_ms"] = per_call_ms(lambda: field.query(xt), eager_repeats)
+        out["eager_ms"] = per_call_ms(lambda: modulated.query(xt), eager_repeats)
         out["skill_eager_ms"] = per_call_ms(lambda: skill.query(xt), eager_repeats)
     start = time.perf_counter()
     skill.compile()
@@ -371,11 +249,11 @@ def timing_case(label: str, skill, repeats: int, eager_repeats: int) -> dict:
     out["compile_seconds"] = time.perf_counter() - start
     d = skill.latent_dim
     with torch.no_grad():
-        v, _, S = field.query(xt)
+        v, _, S = modulated.query(xt)
         out["finite"] = bool(torch.isfinite(v).all()) and bool(torch.isfinite(S).all())
-        out["compiled_ms"] = per_call_ms(lambda: field.query(xt), repeats)
+        out["compiled_ms"] = per_call_ms(lambda: modulated.query(xt), repeats)
         out["skill_compiled_ms"] = per_call_ms(lambda: skill.query(xt), repeats)
-        inverse, push = skill._compiled
+        inverse, push = skill.compiled
         u = inverse(xt)
         z = u[:, :d]
         fz = skill.latent_field(z)
@@ -614,14 +492,14 @@ def main():
     base, calib = {}, {}
     for name, obstacles in scenes.items():
         base[name] = SafetyField(skill, obstacles, SafetyConfig(tangential=False), variance=variance)
-        cal = base[name].calibrate()
+        cal = calibrate(base[name])
         calib[name] = {"alphas": cal["alphas"], "boundary_error": [worst(r) for r in cal["boundary_relative_radius"]],
                        "obstacles": [{"center": o.center, "radius": o.radius} for o in obstacles]}
     z0_cx, R_cx = convex_frame(base["convex"], 0, z_cx, v_cx, w_cx)
     frames = {"convex": (z0_cx, z_cx, v_cx, w_cx, R_cx), "concave": (z_cc, z_cc, v_cc, w_cc, R_cc)}
     guides = {}                     # the figure's left and right guides around the concave obstacle
     for side, label in ((1.0, "left"), (-1.0, "right")):
-        path, length, clearance = side_geodesic(base["concave"], *frames["concave"][:1], side, *frames["concave"][1:],
+        path, length, clearance = side_geodesic(base["concave"], frames["concave"][0], side, frames["concave"][1:],
                                                 GUIDE_WEIGHT, iterations=60 if a.quick else 150)
         guides["concave", label] = {"path": path, "length": length, "clearance_mm": 1e3 * clearance}
     results["calibration_of_scenes"] = calib
@@ -668,7 +546,7 @@ def main():
     t4 = time.perf_counter()
     guide_sides = {}
     for name in scenes:            # per-start geodesic guides, padded like ``roll``'s batch
-        paths, sides, clears = start_geodesics(base[name], z_start, frames[name], GUIDE_WEIGHT,
+        paths, sides, clears = start_geodesics(base[name], z_start, frames[name][1:], GUIDE_WEIGHT,
                                                iterations=30 if a.quick else 80)
         rows = np.where(keep[name], np.arange(len(x)), np.argmax(keep[name]))
         for mode in ("geodesic", "geodesic, w_β = 1"):
@@ -715,7 +593,7 @@ def main():
     # Calibration: the convex obstacle moved along the path (α from the first position).
     t2 = time.perf_counter()
     cal_field = SafetyField(skill, scenes["convex"], SafetyConfig(), variance=variance)
-    cal_field.calibrate()
+    calibrate(cal_field)
     _, _, grid_z = sp.latent_grid(skill, 30 if a.quick else 60)
     positions = (0.5, 0.2, 0.35, 0.65)
     paper_alpha0 = None
@@ -723,8 +601,8 @@ def main():
     for i, frac in enumerate(positions):
         z, _, _ = path_frame(skill, codes, frac)
         if i:
-            cal_field.move([skill.decode(z)[:3]])
-        ratios = cal_field.boundary_error(0)
+            cal_field = cal_field.moved([skill.decode(z)[:3]])
+        ratios = boundary_error(cal_field, 0)
         alpha_here, paper_ratios = paper_recipe(cal_field, 0, grid_z)
         paper_alpha0 = alpha_here if i == 0 else paper_alpha0
         _, paper_fixed = paper_recipe(cal_field, 0, grid_z, alpha=paper_alpha0)

@@ -18,13 +18,12 @@ import os
 from pathlib import Path
 
 import numpy as np
-
 from _common import table, write_report
+
 from ncds_drake.errors import NCDSError
-from ncds_drake.skills.plain import Skill
-from ncds_drake.systems.scenario import load_scenario
-from ncds_drake.systems.simulate import run
-from ncds_drake.systems.station import build_station
+from ncds_drake.skills import load_skill
+from ncds_drake.systems import load_scenario, simulate
+from ncds_drake.systems.stations.scenario import Push
 
 DEFAULT = Path(__file__).resolve().parent.parent / "models" / "skills" / "angle.skill"
 
@@ -38,10 +37,10 @@ def main():
     p.add_argument("--skill", default=str(DEFAULT))
     p.add_argument("--grid", type=int, default=5, help="obstacle starts: grid × grid")
     a = p.parse_args()
-    skill = Skill.load(a.skill)
+    skill = load_skill(a.skill)
     rows = []
 
-    draw = run(build_station(skill, load_scenario("draw_lasa")))
+    draw = simulate("draw_lasa", skill)
     rows += [["draw_lasa: final error", f"{draw['final_error_mm']:.2f} mm", "≤ 5 mm", verdict(draw["final_error_mm"] <= 5)],
              ["draw_lasa: path vs mapped demo (paper 'DTWD')", f"{draw['path_paper_dtwd_mm']:.2f} mm", "≤ 5 mm",
               verdict(draw["path_paper_dtwd_mm"] <= 5)],
@@ -50,16 +49,16 @@ def main():
 
     from pydrake.geometry import Meshcat
     meshcat = Meshcat(port=0)
-    shown = run(build_station(skill, load_scenario("draw_lasa"), meshcat=meshcat))
+    shown = simulate("draw_lasa", skill, meshcat=meshcat)
     rows.append(["draw_lasa: real-time factor, Meshcat + recording (10 s)", f"{shown['real_time_factor']:.2f}", "",
                  "reported"])
 
     pushed_scn = load_scenario("push_recovery")
-    pushed = run(build_station(skill, pushed_scn))
-    calm = run(build_station(skill, dataclasses.replace(pushed_scn, push_force=[0.0, 0.0, 0.0])))
+    pushed = simulate(pushed_scn, skill)
+    calm = simulate(dataclasses.replace(pushed_scn, push=Push()), skill)
     gap = np.linalg.norm(np.array(pushed["tcp_path"]) - np.array(calm["tcp_path"]), axis=1)
     t = np.array(pushed["times"])
-    after = t >= pushed_scn.push_start + pushed_scn.push_duration
+    after = t >= pushed_scn.push.start + pushed_scn.push.duration
     peak = int(np.argmax(np.where(after, gap, -1)))
     shrinking = bool(np.all(np.diff(gap[peak:]) <= 1e-6))
     rows += [["push_recovery: largest gap to the unpushed run", f"{1e3 * gap[peak]:.1f} mm at t = {t[peak]:.2f} s", "", ""],
@@ -77,11 +76,10 @@ def main():
     clearances, errors, refused = [], [], 0
     for x in np.stack([gx.ravel(), gy.ravel()], axis=1):
         try:
-            station = build_station(skill, dataclasses.replace(scn, start_offset=(x - start0).tolist()))
+            r = simulate(dataclasses.replace(scn, start_offset=(x - start0).tolist()), skill)
         except NCDSError:
             refused += 1   # a start inside the (inflated) obstacle
             continue
-        r = run(station)
         clearances.append(r["min_clearance_m"])
         errors.append(r["final_error_mm"])
         print(f"  start {np.round(x, 1)}: clearance {1e3 * r['min_clearance_m']:.1f} mm, "

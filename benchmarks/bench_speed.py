@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 import torch
-
 from _common import table, write_report
+
 from ncds_drake.data import load_lasa
 from ncds_drake.evaluation.evaluate import EvalConfig, grid_curves
 from ncds_drake.experiments.timing import per_call_ms

@@ -270,8 +270,8 @@ def cmd_simulate(a) -> int:
     from ncds_drake.systems.stations.scenario import load_scenario
     from ncds_drake.systems.stations.simulate import simulate
 
-    # The Drake loop queries one state at a time: on 2 cores two torch threads made one
-    # modulated latent update 332 ms instead of 13.6 ms (safety_region, measured).
+    # The Drake loop queries one state at a time: a second torch thread only adds
+    # synchronisation, and on a busy 2-core machine it is many times slower.
     torch.set_num_threads(1)
     scenario = load_scenario(a.scenario)
     vision_options = {k: v for k, v in (("position", a.position), ("seed", a.seed), ("hold", a.hold)) if v is not None}

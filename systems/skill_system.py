@@ -1,5 +1,7 @@
 """The one way a skill enters a Drake Diagram: ``skill_system(skill, rate)`` (``skill_base``)."""
 
+from ncds_drake.errors import NCDSError
+from ncds_drake.skills.base import SkillBase
 from ncds_drake.systems.conditional_system import ConditionalSkillSystem
 from ncds_drake.systems.field_system import VelocityFieldSystem
 from ncds_drake.systems.latent_system import LatentSkillSystem
@@ -14,7 +16,10 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
     and conditional-latent: a ``condition`` input, ``hold`` = ``first`` or ``live``) or
     ``ModulatedSkillSystem`` (modulated: an ``obstacles`` input). ``compile`` puts a
     latent or modulated skill's query through ``torch.compile``."""
-    rate = DEFAULT_RATE.get(skill.kind, 100.0) if rate is None else rate
+    if not isinstance(skill, SkillBase):
+        raise NCDSError(f"skill_system takes a skill (an ncds_drake.skills.SkillBase: load one with load_skill), "
+                        f"got {type(skill).__name__}")
+    rate = DEFAULT_RATE[skill.kind] if rate is None else rate
     if skill.kind == "modulated":
         return ModulatedSkillSystem(skill, rate, compile=compile)
     if skill.is_conditional:

@@ -86,3 +86,16 @@ def bundled():
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def eager():
+    """A bundled scenario with the latent query left eager (``compile`` off: a test is about
+    wiring, not speed), other fields replaced by keywords."""
+    import dataclasses
+
+    from ncds_drake.systems import load_scenario
+
+    def scenario(name, **fields):
+        return dataclasses.replace(load_scenario(name), compile=False, **fields)
+    return scenario

@@ -4,9 +4,9 @@ import numpy as np
 import torch
 
 from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill
-from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.jacobian import jacobian_of
+from ncds_drake.fields.ncds import NCDS
 
 FAST = AuditConfig(grid=21, samples=300)
 

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from conftest import SMALL_MODEL, SMALL_TRAIN
 
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.skills.plain import Skill
 from ncds_drake.training.loop import TrainConfig, demo_segments
 from ncds_drake.training.plain import train_skill
-
-from conftest import SMALL_MODEL, SMALL_TRAIN
 
 
 @pytest.mark.parametrize("kw", [dict(model="mlp"), dict(model="node"), dict(jacobian="unconstrained")])

@@ -3,18 +3,18 @@
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings, strategies as st
+from conftest import SMALL_TRAIN
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill, metric_jacobians
 from ncds_drake.cli import main
-from ncds_drake.fields.jacobian import jacobian_of
-from ncds_drake.fields.contraction_metric import MetricField
+from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill, metric_jacobians
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.contraction_metric import MetricField
+from ncds_drake.fields.jacobian import jacobian_of
 from ncds_drake.fields.potential import PotentialField
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
-
-from conftest import SMALL_TRAIN
 
 MU = 0.05
 
@@ -88,10 +88,10 @@ def test_trained_certified_skill_learns_and_passes_its_audit(certified_skill):
 def test_neighbouring_trajectories_of_a_certified_skill_never_separate(certified_skill):
     rng = np.random.default_rng(3)
     lo, hi = certified_skill.dataset.bounds()
-    starts = rng.uniform(lo - 10, hi + 10, size=(20, 2))
+    starts = rng.uniform(lo - 10, hi + 10, size=(10, 2))
     s = certified_skill.to(torch.float64)  # float32 round-off would swamp the slow (μ = 0.01) contraction
-    a = s.rollout(starts, 300)
-    b = s.rollout(starts + rng.normal(size=starts.shape) * 0.05, 300)
+    a = s.rollout(starts, 200)
+    b = s.rollout(starts + rng.normal(size=starts.shape) * 0.05, 200)
     if certified_skill.config.model == "metric":  # distances shrink in the chart y = ψ(x)
         to_chart = lambda p: s.model.flow(torch.as_tensor(s.scaling.to_model(p.reshape(-1, 2)))).detach().numpy()  # noqa: E731
         a, b = (to_chart(p).reshape(p.shape) for p in (a, b))

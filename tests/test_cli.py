@@ -115,7 +115,7 @@ def test_bad_conditional_input(tmp_path, capsys, argv, match):
 
 def test_task_option_needs_a_conditional_skill(line_skill_file, capsys):
     assert main(["evaluate", str(line_skill_file), "--task", "0"]) == 1
-    assert "--task is for conditional skills" in capsys.readouterr().err
+    assert "--task is for task-conditional skills; this one is a plain skill" in capsys.readouterr().err
 
 
 def test_simulate_vision_grasp(tmp_path, capsys):

@@ -5,18 +5,23 @@ import numpy as np
 import pytest
 import torch
 
-from ncds_drake.fields.conditional import ConditionalNCDS
-from ncds_drake.skills.conditional import ConditionalSkill
-from ncds_drake.fields.conditions import ConditionConfig, check_condition
-from ncds_drake.data.conditional import (ConditionalDataset, lasa_shape_conditioning,
-                                         lasa_shape_target_conditioning, lasa_target_conditioning, load_conditional)
+from ncds_drake.data.conditional import (
+    ConditionalDataset,
+    lasa_shape_conditioning,
+    lasa_shape_target_conditioning,
+    lasa_target_conditioning,
+    load_conditional,
+)
 from ncds_drake.errors import NCDSError, SkillFileError
 from ncds_drake.evaluation.metrics import paper_dtwd
+from ncds_drake.fields.conditional import ConditionalNCDS
+from ncds_drake.fields.conditions import ConditionConfig, check_condition
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.regularisation import REGULARISERS
+from ncds_drake.skills.conditional import ConditionalSkill
 from ncds_drake.skills.plain import Skill
-from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.conditional import default_equilibrium, train_conditional_skill
+from ncds_drake.training.loop import TrainConfig
 
 FAST = dict(epochs=40, subsample=10, progress=False, lr=3e-3)
 
@@ -51,7 +56,7 @@ def test_designed_jacobian_negative_definite_for_every_condition(kind, regularis
     rng = np.random.default_rng(0)
     x = torch.as_tensor(rng.normal(size=(64, 2)) * 2, dtype=torch.float32)
     with torch.no_grad():
-        J = model.jacobian_hat(x, _raw(kind, 64, rng))
+        J = model.jacobian_hat(x, condition=_raw(kind, 64, rng))
         embedding = model.encoder(_raw(kind, 64, rng)).embedding
         eps_min = float(model.field.epsilon(torch.cat([x, embedding], -1)).min())
     sym = 0.5 * (J + J.transpose(1, 2))
@@ -104,7 +109,7 @@ def test_shape_conditioning_reproduces_both_shapes_from_one_network(shape_skill)
     sk = shape_skill
     for k, task in enumerate(sk.tasks):
         x0 = np.stack([p[0] for p in task.positions])
-        paths = sk.rollout(x0, 1500, sk.condition_of(k))
+        paths = sk.rollout(x0, 1500, condition=sk.condition_of(k))
         own = np.mean([paper_dtwd(p, d) for p, d in zip(paths, task.positions)])
         other = sk.tasks[1 - k]
         cross = np.mean([paper_dtwd(p, d) for p, d in zip(paths, other.positions)])
@@ -117,10 +122,10 @@ def test_target_conditioning_reaches_each_asked_target(target_skill):
     base = sk.tasks[4]                                   # the shape at (0, 0)
     x0 = np.stack([p[0] for p in base.positions])
     for target in [(-10.0, -10.0), (5.0, -5.0), (-3.0, 7.0)]:   # a trained one and two unseen in range
-        paths = sk.rollout(x0 + np.array(target), 3000, np.array(target))
+        paths = sk.rollout(x0 + np.array(target), 3000, condition=np.array(target))
         assert np.allclose(sk.target_for(np.array(target)), target)
         assert np.linalg.norm(paths[:, -1] - target, axis=1).max() < 2.0
-        assert np.allclose(sk.velocity(np.array(target), np.array(target)), 0.0, atol=1e-4)
+        assert np.allclose(sk.velocity(np.array(target), condition=np.array(target)), 0.0, atol=1e-4)
 
 
 def test_shape_and_target_from_one_network():
@@ -129,8 +134,9 @@ def test_shape_and_target_from_one_network():
     for k, task in enumerate(sk.tasks):
         c = sk.condition_of(k)
         assert np.allclose(sk.target_for(c), task.target, atol=1e-4)
-        assert np.allclose(sk.velocity(task.target, c), 0.0, atol=1e-4)
-    assert not np.allclose(sk.velocity([-20.0, 5.0], [0.0, -10.0, -10.0]), sk.velocity([-20.0, 5.0], [1.0, -10.0, -10.0]))
+        assert np.allclose(sk.velocity(task.target, condition=c), 0.0, atol=1e-4)
+    assert not np.allclose(sk.velocity([-20.0, 5.0], condition=[0.0, -10.0, -10.0]),
+                       sk.velocity([-20.0, 5.0], condition=[1.0, -10.0, -10.0]))
 
 
 def test_bound_skill_is_a_plain_skill(target_skill, tmp_path):
@@ -138,10 +144,10 @@ def test_bound_skill_is_a_plain_skill(target_skill, tmp_path):
     c = np.array([3.0, -2.0])
     bound = sk.bind(c)
     x = np.array([[-15.0, 4.0], [2.0, 9.0]])
-    assert np.allclose(bound.velocity(x), sk.velocity(x, c), atol=1e-5)
-    assert np.allclose(bound.jacobian(x), sk.jacobian(x, c), atol=1e-4)
+    assert np.allclose(bound.velocity(x), sk.velocity(x, condition=c), atol=1e-5)
+    assert np.allclose(bound.jacobian(x), sk.jacobian(x, condition=c), atol=1e-4)
     assert np.allclose(bound.target, c)
-    assert np.allclose(bound.rollout(x, 20), sk.rollout(x, 20, c), atol=1e-4)
+    assert np.allclose(bound.rollout(x, 20, dt=0.01), sk.rollout(x, 20, dt=0.01, condition=c), atol=1e-4)
     with pytest.raises(NCDSError):
         bound.save(tmp_path / "b.skill")
 
@@ -152,7 +158,7 @@ def test_save_load_roundtrip(target_skill, tmp_path):
     assert isinstance(loaded, ConditionalSkill)
     x = np.array([[-15.0, 4.0]])
     for c in ([0.0, 0.0], [7.0, -3.0]):
-        assert np.allclose(loaded.velocity(x, c), target_skill.velocity(x, c), atol=1e-6)
+        assert np.allclose(loaded.velocity(x, condition=c), target_skill.velocity(x, condition=c), atol=1e-6)
     (tmp_path / "bad.skill").write_bytes(path.read_bytes()[:200])
     with pytest.raises(SkillFileError):
         Skill.load(tmp_path / "bad.skill")
@@ -165,7 +171,7 @@ def test_label_condition_trains_per_task_targets():
     sk = train_conditional_skill(moved, FieldConfig(dim=2, hidden=(32, 32), anchor="pinned"), TrainConfig(**FAST))
     for k in range(2):
         assert np.allclose(sk.target_for(k), moved.tasks[k].target, atol=1e-4)
-        assert np.allclose(sk.velocity(moved.tasks[k].target, k), 0.0, atol=1e-4)
+        assert np.allclose(sk.velocity(moved.tasks[k].target, condition=k), 0.0, atol=1e-4)
         assert np.allclose(sk.classify(k), np.eye(2)[k])
 
 
@@ -173,15 +179,15 @@ def test_bad_conditions(target_skill):
     sk = target_skill
     x = np.array([-15.0, 4.0])
     with pytest.raises(NCDSError, match="conditional skill"):
-        sk.velocity(x, None)
+        sk.velocity(x, condition=None)
     with pytest.raises(NCDSError, match="shape"):
-        sk.velocity(x, [1.0, 2.0, 3.0])
+        sk.velocity(x, condition=[1.0, 2.0, 3.0])
     with pytest.raises(NCDSError, match="numeric"):
-        sk.velocity(x, "left")
+        sk.velocity(x, condition="left")
     with pytest.raises(NCDSError, match="NaN"):
-        sk.velocity(x, [np.nan, 0.0])
+        sk.velocity(x, condition=[np.nan, 0.0])
     with pytest.raises(NCDSError, match="conditions for"):
-        sk.velocity(np.zeros((3, 2)), np.zeros((2, 2)))
+        sk.velocity(np.zeros((3, 2)), condition=np.zeros((2, 2)))
     with pytest.raises(NCDSError, match="no task classes"):
         sk.classify([0.0, 0.0])
     label = ConditionConfig(kind="label", size=3)
@@ -226,10 +232,10 @@ def test_conditional_latent_skill(tmp_path):
     """One VAE and one conditional latent NCDS for two tasks with their own targets: at each
     condition a latent skill whose designed latent Jacobian is negative definite and whose
     decoded equilibrium is the task's target."""
-    from ncds_drake.skills.conditional_latent import ConditionalLatentSkill
-    from ncds_drake.training.conditional import train_conditional_latent_skill
     from ncds_drake.data.pose import load_pose
+    from ncds_drake.skills.conditional_latent import ConditionalLatentSkill
     from ncds_drake.skills.latent import LatentSkill
+    from ncds_drake.training.conditional import train_conditional_latent_skill
     pose = load_pose("Angle", "Sine")
     moved = ConditionalDataset("pose-two", [pose, translated_pose(pose)], "label")
     sk = train_conditional_latent_skill(moved, 2, FieldConfig(dim=2, hidden=(32, 32), anchor="pinned"),
@@ -239,7 +245,7 @@ def test_conditional_latent_skill(tmp_path):
     for k in range(2):
         bound = sk.bind(k)
         assert isinstance(bound, LatentSkill) and bound.dataset is moved.tasks[k]
-        J = sk.latent.jacobian_hat(z.numpy(), k)
+        J = sk.latent.jacobian_hat(z.numpy(), condition=k)
         assert np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1))).max() < 0
         z_star = sk.latent.target_for(k)
         assert np.allclose(bound.latent.velocity(z_star), 0.0, atol=1e-5)
@@ -248,7 +254,7 @@ def test_conditional_latent_skill(tmp_path):
     loaded = Skill.load(sk.save(tmp_path / "cl.skill"))
     assert isinstance(loaded, ConditionalLatentSkill)
     x = moved.tasks[1].positions[0][:3]
-    assert np.allclose(loaded.velocity(x, 1), sk.velocity(x, 1), atol=1e-5)
+    assert np.allclose(loaded.velocity(x, condition=1), sk.velocity(x, condition=1), atol=1e-5)
     with pytest.raises(NCDSError, match="latent space"):
         train_conditional_latent_skill(lasa_target_conditioning(), 2)
 

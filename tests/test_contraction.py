@@ -5,9 +5,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.contraction import JacobianNetwork, apply_negative_definite, negative_definite
 from ncds_drake.fields.ncds import NCDS
-from ncds_drake.fields.config import FieldConfig
 
 
 @settings(max_examples=40, deadline=None)

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
@@ -12,8 +11,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, VectorLogSink
 
 from ncds_drake.systems.controller import CartesianImpedanceController, ImpedanceGains
-from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table, models_dir
 from ncds_drake.systems.perturbation import PushSource
+from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table, models_dir
 
 DT = 1e-3
 FREE_XY = ImpedanceGains(translational_stiffness=(0.0, 0.0, 300.0))

@@ -9,8 +9,11 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.experiments import EXPERIMENTS, run_experiment
 from ncds_drake.experiments.backend import run_tasks
 
+# The quick runs of the long sweeps take 10–100 s each here: they run in the slow suite.
+SLOW = {"certified", "ablations", "accuracy", "lasa-contraction"}
 
-@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(EXPERIMENTS)])
 def test_quick_run_writes_its_report(name, tmp_path):
     path = run_experiment(name, tmp_path / name, quick=True)
     text = path.read_text()

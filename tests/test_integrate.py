@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
+from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.integrate import gauss_legendre, line_integral, rollout
 from ncds_drake.fields.ncds import NCDS
-from ncds_drake.fields.config import FieldConfig
 
 
 @pytest.mark.parametrize("nodes", [1, 2, 4, 8])

@@ -7,6 +7,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import torch
 from pydrake.geometry import Meshcat
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.analysis import Simulator
@@ -17,10 +18,12 @@ from ncds_drake.data.dataset import Dataset
 from ncds_drake.data.robot import default_path, load_panda_v, panda_v_tcp, read_panda_v
 from ncds_drake.errors import NCDSError
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills import SkillBase
+from ncds_drake.systems import load_scenario, simulate
 from ncds_drake.systems.generators.panda_v import PandaIK, main, make_panda_v
 from ncds_drake.systems.joint_control import JointVelocityController, JointVelocityGains
-from ncds_drake.systems.joint_station import build_joint_station, run_joint
 from ncds_drake.systems.stations.panda import HOME_Q, add_panda, add_table
+from ncds_drake.systems.stations.scenario import Joint, Scenario
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
 
@@ -49,15 +52,33 @@ def joint_skill(data):
                        TrainConfig(epochs=30, subsample=5, progress=False, max_time=20))
 
 
-class LinearJointSkill:
-    """Not a ``Skill``: q̇ = −k (q − q*) with the dataset's target, in the same interface."""
+class LinearJointSkill(SkillBase):
+    """A skill kind of the test's own (the contract is all it needs): q̇ = −k (q − q*) with the
+    dataset's target. Not registered (no ``kind=``), so it is never read from a file."""
 
-    def __init__(self, dataset, k=1.5, dim=7):
-        self.dataset, self.k, self.dim = dataset, k, dim
-        self.target = dataset.target.copy()
+    kind = "plain"
 
-    def velocity(self, x):
-        return -self.k * (np.asarray(x) - self.target)
+    def __init__(self, dataset, k=1.5):
+        self.dataset, self.k, self.metadata = dataset, k, {"dataset": dataset.name}
+
+    dim = property(lambda self: self.dataset.dim)
+    target = property(lambda self: self.dataset.target.copy())
+    dtype = property(lambda self: torch.float64)
+
+    def field_at(self, condition, batch):
+        self.check_no_condition(condition)
+        target = torch.from_numpy(self.target)
+        return lambda x: -self.k * (x - target)
+
+    def to(self, dtype):
+        return self
+
+    def payload(self):
+        return {}
+
+    @classmethod
+    def from_payload(cls, d, path):
+        raise NotImplementedError
 
 
 # The dataset -----------------------------------------------------------------------------
@@ -235,11 +256,12 @@ def test_controller_rejects_bad_input(data):
 
 # The station -----------------------------------------------------------------------------
 
+def joint_scenario(**kw) -> Scenario:
+    return Scenario(**{"name": "joint_space", "space": Joint(), **kw})
+
+
 def test_trained_skill_drives_the_arm_toward_the_target(joint_skill):
-    station = build_joint_station(joint_skill, duration=2.0)
-    for name in ("joint_state", "velocity_field", "controller"):
-        station.diagram.GetSubsystemByName(name)
-    result = run_joint(station)
+    result = simulate("joint_space", joint_skill, duration=2.0)
     joints, tcp = np.array(result["joint_path"]), np.array(result["tcp_path"])
     assert joints.shape == (len(result["times"]), 7) and tcp.shape == (len(result["times"]), 3)
     assert np.all(np.isfinite(joints)) and np.all(np.isfinite(tcp))
@@ -250,16 +272,15 @@ def test_trained_skill_drives_the_arm_toward_the_target(joint_skill):
     assert step @ v / (np.linalg.norm(step) * np.linalg.norm(v)) > 0.8            # along the field
     np.testing.assert_allclose(result["final_joint_error_rad"], error[-1], rtol=0.05)
     assert result["final_tcp_error_mm"] > 0 and np.isfinite(result["path_paper_dtwd_mm"])
-    assert result["real_time_factor"] > 0 and result["control_steps"] >= 2000
-    assert 0 <= result["saturated_steps"] <= result["control_steps"]
+    assert result["control_steps"] == 2001 and result["saturated_steps"] == 0
 
 
-def test_any_object_with_the_skill_interface_runs(data):
-    """A duck-typed linear field q̇ = −k (q − q*): with the controller's q̈ = K_v (q̇_des − q̇)
-    each joint error obeys e'' + K_v e' + K_v k e = 0 from rest, and so does its norm."""
+def test_a_skill_kind_of_ones_own_runs_and_follows_its_ode(data):
+    """A linear field q̇ = −k (q − q*): with the controller's q̈ = K_v (q̇_des − q̇) each joint
+    error obeys e'' + K_v e' + K_v k e = 0 from rest, and so does its norm."""
     skill = LinearJointSkill(data, k=1.0)
     K_v = JointVelocityGains().K_v[0]
-    result = run_joint(build_joint_station(skill, duration=1.0, start_demo=2))
+    result = simulate(joint_scenario(start_demo=2, duration=1.0), skill)
     e, t = np.array(result["joint_error"]), np.array(result["times"])
     slow, fast = sorted(np.roots([1.0, K_v, K_v * skill.k]), key=abs)
     expected = e[0] * (fast * np.exp(slow * t) - slow * np.exp(fast * t)) / (fast - slow)
@@ -269,47 +290,36 @@ def test_any_object_with_the_skill_interface_runs(data):
 
 
 def test_start_offset_moves_the_start(data):
-    skill = LinearJointSkill(data)
+    from ncds_drake.systems import build_station
     offset = np.r_[0.1, np.zeros(6)]
-    station = build_joint_station(skill, duration=0.1, start_offset=offset)
+    station = build_station(joint_scenario(start_offset=offset.tolist()), LinearJointSkill(data))
     np.testing.assert_allclose(station.q0[:7], data.positions[0][0] + offset)
     np.testing.assert_allclose(station.q0[7:], 0.0)
 
 
 @pytest.mark.parametrize("kwargs, match", [
     (dict(start_demo=7), "start_demo must be"),
-    (dict(start_offset=np.zeros(3)), "start_offset must be 7"),
-    (dict(start_offset=np.r_[np.nan, np.zeros(6)]), "start_offset must be 7 finite"),
-    (dict(start_offset=np.r_[0, 0, 0, 5.0, 0, 0, 0]), "panda_joint4 .* outside its limits"),
+    (dict(start_offset=[0.0, 0.0, 0.0]), "start_offset must have the skill's 7"),
+    (dict(start_offset=[np.nan] + [0.0] * 6), "start_offset must be finite"),
+    (dict(start_offset=[0, 0, 0, 5.0, 0, 0, 0]), "panda_joint4 .* outside its limits"),
     (dict(duration=0.0), "duration"),
-    (dict(field_rate=0.0), "rate"),
+    (dict(latent_field_rate=0.0), "latent_field_rate"),
 ])
 def test_station_rejects_bad_arguments(data, kwargs, match):
     with pytest.raises(NCDSError, match=match):
-        build_joint_station(LinearJointSkill(data), **kwargs)
+        simulate(joint_scenario(**kwargs), LinearJointSkill(data), 0.1)
 
 
-def test_station_rejects_what_is_not_a_joint_skill(data):
-    with pytest.raises(NCDSError, match="D=2"):
-        build_joint_station(LinearJointSkill(data, dim=2))
-    with pytest.raises(NCDSError, match="no 'dim'"):
-        build_joint_station(object())
-    mute = LinearJointSkill(data)
-    mute.velocity = None
-    with pytest.raises(NCDSError, match="velocity must be callable"):
-        build_joint_station(mute)
-    planar = LinearJointSkill(data)
-    planar.target = np.zeros(2)
-    with pytest.raises(NCDSError, match="target must be 7"):
-        build_joint_station(planar)
-    station = build_joint_station(LinearJointSkill(data), duration=0.1)
+def test_station_rejects_what_is_not_a_joint_skill(data, line_skill):
+    with pytest.raises(NCDSError, match="7 arm joints .* D=2"):
+        simulate("joint_space", line_skill, 0.1)
     with pytest.raises(NCDSError, match="duration"):
-        run_joint(station, duration=-1.0)
+        simulate("joint_space", LinearJointSkill(data), duration=-1.0)
 
 
 def test_meshcat_replay(data, tmp_path):
-    station = build_joint_station(LinearJointSkill(data), duration=0.3, meshcat=Meshcat(port=0))
-    result = run_joint(station, html=tmp_path / "joint.html")
+    result = simulate(load_scenario("joint_space"), LinearJointSkill(data), 0.3, html=tmp_path / "joint.html",
+                      meshcat=Meshcat(port=0))
     html = (tmp_path / "joint.html").read_text()
     blobs = re.findall(r"octet-binary;base64,([A-Za-z0-9+/=]+)\"", html)
     commands = b"".join(base64.b64decode(b) for b in blobs)

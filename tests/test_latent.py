@@ -7,17 +7,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from ncds_drake.evaluation.audit import AuditConfig, audit_skill
 from ncds_drake.data import load_dataset
 from ncds_drake.errors import NCDSError
+from ncds_drake.evaluation.audit import AuditConfig, audit_skill
+from ncds_drake.fields.config import FieldConfig
 from ncds_drake.latent.flows import InjectiveFlow
 from ncds_drake.latent.vae import LatentVAE, VAEConfig
 from ncds_drake.skills.latent import LatentSkill
-from ncds_drake.fields.config import FieldConfig
 from ncds_drake.skills.plain import Skill
 from ncds_drake.systems.latent_system import LatentSkillSystem
-from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.latent import train_latent_skill
+from ncds_drake.training.loop import TrainConfig
 
 QUICK_VAE = dict(epochs=25, subsample=10, batch_size=64, lr=5e-3, progress=False)
 QUICK_NCDS = dict(epochs=25, subsample=10, batch_size=64, lr=5e-3, progress=False)

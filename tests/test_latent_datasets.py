@@ -5,14 +5,12 @@ import pytest
 
 from ncds_drake.data import load_dataset
 from ncds_drake.errors import NCDSError
-from ncds_drake.skills.latent import LatentSkill
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.latent import LatentSkill
 from ncds_drake.skills.plain import Skill
-from ncds_drake.systems.joint_station import build_joint_station, run_joint
-from ncds_drake.systems.latent_system import LatentSkillSystem
-from ncds_drake.systems.pose import build_pose_station, run_pose
-from ncds_drake.training.loop import TrainConfig
+from ncds_drake.systems import simulate
 from ncds_drake.training.latent import train_latent_skill
+from ncds_drake.training.loop import TrainConfig
 
 QUICK = dict(epochs=20, subsample=10, batch_size=64, lr=5e-3, progress=False)
 
@@ -20,11 +18,6 @@ QUICK = dict(epochs=20, subsample=10, batch_size=64, lr=5e-3, progress=False)
 def quick_latent(spec: str, latent_dim: int = 2) -> LatentSkill:
     return train_latent_skill(load_dataset(spec), latent_dim, FieldConfig(dim=latent_dim, hidden=(32, 32)),
                               TrainConfig(**QUICK), vae_train=TrainConfig(**QUICK))
-
-
-@pytest.fixture(scope="module")
-def pose_latent():
-    return quick_latent("pose")
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +50,9 @@ def test_rotation_vectors_outside_the_first_cover_are_refused():
         train_latent_skill(ds, 2)
 
 
-def test_full_pose_scenario_with_a_latent_skill(pose_latent):
-    station = build_pose_station(pose_latent, duration=1.5)
-    assert isinstance(station.diagram.GetSubsystemByName("velocity_field"), LatentSkillSystem)
-    result = run_pose(station)
+def test_full_pose_scenario_with_a_latent_skill(pose_latent, eager):
+    result = simulate(eager("full_pose"), pose_latent, 1.5)
+    assert result["kind"] == "latent" and result["field_rate_hz"] == 25.0
     states = np.array(result["states"])
     assert np.all(np.isfinite(states)) and np.isfinite(result["real_time_factor"])
     d = np.linalg.norm(states - pose_latent.target, axis=1)
@@ -68,10 +60,9 @@ def test_full_pose_scenario_with_a_latent_skill(pose_latent):
     assert 0 <= result["manifold_distance_max"] < 10 * pose_latent.manifold_tolerance   # reported, stays near
 
 
-def test_joint_space_scenario_with_a_latent_skill(panda_latent):
-    station = build_joint_station(panda_latent, duration=1.5)
-    assert isinstance(station.diagram.GetSubsystemByName("velocity_field"), LatentSkillSystem)
-    result = run_joint(station)
+def test_joint_space_scenario_with_a_latent_skill(panda_latent, eager):
+    result = simulate(eager("joint_space"), panda_latent, 1.5)
+    assert result["kind"] == "latent" and result["field_rate_hz"] == 50.0
     error = np.array(result["joint_error"])
     assert np.all(np.isfinite(result["joint_path"])) and error[-1] < error[0]
     assert np.isfinite(result["manifold_distance_max"])

@@ -10,10 +10,24 @@ from pydrake.math import RotationMatrix
 from scipy.spatial.transform import Rotation
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.latent.lie import (ball_to_box, box_to_ball, check_rotation, check_unit_quaternion, hat,
-                                   matrix_to_quat, orientation_head, orientation_head_inverse, quat_exp, quat_log,
-                                   quat_to_matrix, so3_exp, so3_left_jacobian, so3_left_jacobian_inverse, so3_log,
-                                   vee)
+from ncds_drake.latent.lie import (
+    ball_to_box,
+    box_to_ball,
+    check_rotation,
+    check_unit_quaternion,
+    hat,
+    matrix_to_quat,
+    orientation_head,
+    orientation_head_inverse,
+    quat_exp,
+    quat_log,
+    quat_to_matrix,
+    so3_exp,
+    so3_left_jacobian,
+    so3_left_jacobian_inverse,
+    so3_log,
+    vee,
+)
 
 AXIS = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
 ANGLES = [0.0, 1e-9, 1e-4, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-6, np.pi]

@@ -4,8 +4,17 @@ import numpy as np
 import pytest
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.evaluation.metrics import (DemoRegion, contraction_rate, contraction_spread, dtw_distance, enlarge,
-                                           grid_points, nearby_distance, paper_dtwd, time_inside)
+from ncds_drake.evaluation.metrics import (
+    DemoRegion,
+    contraction_rate,
+    contraction_spread,
+    dtw_distance,
+    enlarge,
+    grid_points,
+    nearby_distance,
+    paper_dtwd,
+    time_inside,
+)
 
 
 def test_paper_dtwd_hand_computed():

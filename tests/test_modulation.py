@@ -4,16 +4,24 @@ import dataclasses
 
 import numpy as np
 import pytest
-
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, PortDataType
-from pydrake.systems.primitives import (Adder, ConstantVectorSource, Integrator, LogVectorOutput,
-                                        MatrixGain)
+from pydrake.systems.primitives import Adder, ConstantVectorSource, Integrator, LogVectorOutput, MatrixGain
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.safety.modulation import (Cylinder, Ellipsoid, Sphere, check_free, clearance, eigenvalues,
-                                          modulate, modulation_basis, modulation_matrix, obstacle_weights)
+from ncds_drake.safety.modulation import (
+    Cylinder,
+    Ellipsoid,
+    Sphere,
+    check_free,
+    clearance,
+    eigenvalues,
+    modulate,
+    modulation_basis,
+    modulation_matrix,
+    obstacle_weights,
+)
 from ncds_drake.systems.modulation_system import ModulationSystem
 
 TARGET_2D = np.zeros(2)

@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.jacobian import jacobian_of
+from ncds_drake.fields.ncds import NCDS
 
 
 def _model(dim, anchor, seed=0, **kw):

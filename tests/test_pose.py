@@ -11,10 +11,12 @@ from pydrake.multibody.plant import MultibodyPlant
 from ncds_drake.data import load_lasa, load_lasa_stacked
 from ncds_drake.data.pose import MAX_ANGLE, TILT, _log_of_lift, load_pose, pose_to_transform, transform_to_pose
 from ncds_drake.errors import NCDSError
-from ncds_drake.latent.lie import check_rotation, matrix_to_quat, so3_exp
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.latent.lie import check_rotation, matrix_to_quat, so3_exp
+from ncds_drake.systems import TcpPose, load_scenario, simulate
+from ncds_drake.systems.pose import R_HOME, PoseCommand, PoseMap, PoseState
 from ncds_drake.systems.stations.panda import HOME_Q, add_panda
-from ncds_drake.systems.pose import R_HOME, PoseCommand, PoseMap, PoseState, build_pose_station, run_pose
+from ncds_drake.systems.stations.scenario import Pose, Scenario
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
 
@@ -122,8 +124,8 @@ def test_pose_state_and_command_match_drake_kinematics():
     state's time derivative along a joint motion into Drake's spatial velocity V_WE."""
     plant = panda_plant()
     pose_map = PoseMap((0.4, 0.1, 0.3), R_HOME)
-    state_sys, cmd = PoseState(plant, pose_map), PoseCommand(np.zeros(6), pose_map)
-    ctx_s, ctx_c = state_sys.CreateDefaultContext(), cmd.CreateDefaultContext()
+    tcp, state_sys, cmd = TcpPose(plant), PoseState(pose_map), PoseCommand(np.zeros(6), pose_map)
+    ctx_t, ctx_s, ctx_c = tcp.CreateDefaultContext(), state_sys.CreateDefaultContext(), cmd.CreateDefaultContext()
     plant_ctx = plant.CreateDefaultContext()
     frame = plant.GetFrameByName("panda_tcp")
     rng = np.random.default_rng(0)
@@ -134,13 +136,14 @@ def test_pose_state_and_command_match_drake_kinematics():
         X_WE = frame.CalcPoseInWorld(plant_ctx)
 
         def state_at(qq):
-            state_sys.get_input_port().FixValue(ctx_s, np.r_[qq, v])
+            tcp.get_input_port().FixValue(ctx_t, np.r_[qq, v])
+            state_sys.get_input_port().FixValue(ctx_s, tcp.GetOutputPort("tcp_pose").Eval(ctx_t))
             return state_sys.GetOutputPort("state").Eval(ctx_s).copy()
 
         x = state_at(q)
         np.testing.assert_allclose(x, drake_state(pose_map, X_WE), atol=1e-12)
-        state_sys.get_input_port().FixValue(ctx_s, np.r_[q, v])
-        np.testing.assert_allclose(state_sys.GetOutputPort("position").Eval(ctx_s), X_WE.translation(), atol=1e-15)
+        tcp.get_input_port().FixValue(ctx_t, np.r_[q, v])
+        np.testing.assert_allclose(tcp.GetOutputPort("tcp_position").Eval(ctx_t), X_WE.translation(), atol=1e-15)
         h = 1e-6
         x_dot = (state_at(q + h * v) - state_at(q - h * v)) / (2 * h)
         cmd.GetInputPort("state").FixValue(ctx_c, x)
@@ -158,13 +161,10 @@ def test_pose_state_and_command_match_drake_kinematics():
 
 # ---------------------------------------------------------------------------- the scenario
 def test_full_pose_follows_the_skill_toward_its_target(pose_skill):
-    station = build_pose_station(pose_skill, duration=2.0)
-    field = station.diagram.GetSubsystemByName("velocity_field")
-    assert field.get_input_port().size() == 6
-    result = run_pose(station)
+    result = simulate("full_pose", pose_skill, duration=2.0)
     states, path = np.array(result["states"]), np.array(result["tcp_path"])
     assert np.all(np.isfinite(states)) and np.all(np.isfinite(path)) and len(states) > 150
-    np.testing.assert_allclose(states[0], station.x_start, atol=2e-3)        # IK start
+    np.testing.assert_allclose(states[0], pose_skill.dataset.positions[0][0], atol=2e-3)        # IK start
     target = pose_skill.target
     d_pos = np.linalg.norm(states[:, :3] - target[:3], axis=1)
     d_rot = np.linalg.norm(states[:, 3:] - target[3:], axis=1)
@@ -174,43 +174,42 @@ def test_full_pose_follows_the_skill_toward_its_target(pose_skill):
     curve = pose_skill.rollout(states[0], int(round(2.0 / dt)), dt=dt)
     assert np.linalg.norm(states[-1, :3] - curve[-1, :3]) < 0.015
     assert np.linalg.norm(states[-1, 3:] - curve[-1, 3:]) < 0.03
-    for key in ("final_position_error_mm", "final_orientation_error_deg", "path_paper_dtwd_mm",
-                "real_time_factor", "wall_seconds"):
-        assert np.isfinite(result[key]) and result[key] > 0
+    assert result["field_rate_hz"] == 200.0 and result["kind"] == "plain"
     assert result["final_position_error_mm"] == pytest.approx(1e3 * d_pos[-1], rel=0.05)
     assert result["final_orientation_error_deg"] == pytest.approx(np.degrees(d_rot[-1]), rel=0.1)
     assert result["saturated_fraction"] == 0.0
+    from ncds_drake.evaluation.metrics import paper_dtwd
+    assert result["path_paper_dtwd_mm"] == pytest.approx(1e3 * paper_dtwd(path, np.array(result["mapped_demo"])))
 
 
-def test_full_pose_takes_any_object_with_the_skill_interface(pose_skill):
-    class Wrapped:                       # not a Skill: only the four members the station needs
-        dim, target, dataset = 6, pose_skill.target, pose_skill.dataset
+def test_full_pose_refuses_what_is_not_a_skill(pose_skill):
+    from ncds_drake.systems import skill_system
 
-        def velocity(self, x):
-            return pose_skill.velocity(x)
+    class Wrapped:                       # not a SkillBase: the Drake layer takes skills only
+        dim, target, dataset, kind = 6, pose_skill.target, pose_skill.dataset, "plain"
 
-    result = run_pose(build_pose_station(Wrapped(), duration=0.05, start_demo=2))
-    assert np.all(np.isfinite(result["states"]))
+    with pytest.raises(NCDSError, match="a skill .*SkillBase.*Wrapped"):
+        skill_system(Wrapped())
 
 
 def test_full_pose_refuses_wrong_skills(pose_skill):
     quick = TrainConfig(epochs=1, subsample=50, progress=False)
     planar = train_skill(load_lasa("Line"), FieldConfig(dim=2, hidden=(8,)), quick)
     with pytest.raises(NCDSError, match="D=2"):
-        build_pose_station(planar)
+        simulate("full_pose", planar, 0.1)
     mm6 = train_skill(load_lasa_stacked(["Line", "Sine", "Angle"]), FieldConfig(dim=6, hidden=(8,)), quick)
     with pytest.raises(NCDSError, match="units 'm, rad'"):
-        build_pose_station(mm6)
+        simulate("full_pose", mm6, 0.1)
     with pytest.raises(NCDSError, match="start_demo"):
-        build_pose_station(pose_skill, start_demo=7)
+        simulate(Scenario(name="p", start_demo=7, space=Pose()), pose_skill, 0.1)
     with pytest.raises(NCDSError, match="out of the Panda's reach"):
-        build_pose_station(pose_skill, centre_W=(1.5, 0.0, 0.35))
+        simulate(Scenario(name="p", space=Pose(centre=[1.5, 0.0, 0.35])), pose_skill, 0.1)
 
 
 def test_full_pose_replay(pose_skill, tmp_path):
     from pydrake.geometry import Meshcat
     meshcat = Meshcat(port=0)
-    result = run_pose(build_pose_station(pose_skill, duration=0.2, meshcat=meshcat), html=tmp_path / "pose.html")
+    result = simulate(load_scenario("full_pose"), pose_skill, 0.2, html=tmp_path / "pose.html", meshcat=meshcat)
     html = (tmp_path / "pose.html").read_text()
     assert result["html"].endswith("pose.html") and html.startswith("<!DOCTYPE html>")
     assert meshcat.HasPath("/ncds/demos/6") and meshcat.HasPath("/ncds/target")

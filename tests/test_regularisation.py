@@ -3,16 +3,15 @@
 import numpy as np
 import pytest
 import torch
+from conftest import SMALL_MODEL, SMALL_TRAIN
 
 from ncds_drake.cli import main
 from ncds_drake.errors import NCDSError
-from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.regularisation import REGULARISERS, capped_spread_loss
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
-
-from conftest import SMALL_MODEL, SMALL_TRAIN
 
 
 @pytest.mark.parametrize("reg", REGULARISERS)

@@ -15,9 +15,8 @@ import pytest  # noqa: E402
 from pydrake.geometry import Meshcat  # noqa: E402
 
 from ncds_drake.cli import main
-from ncds_drake.systems.scenario import Scenario
-from ncds_drake.systems.simulate import run
-from ncds_drake.systems.station import build_station
+from ncds_drake.systems import simulate
+from ncds_drake.systems.stations.scenario import Push, Scenario
 
 
 def replay_commands(html: str) -> bytes:
@@ -28,8 +27,7 @@ def replay_commands(html: str) -> bytes:
 
 def test_replay_html_holds_the_recording(line_skill, tmp_path):
     meshcat = Meshcat(port=0)
-    station = build_station(line_skill, Scenario(duration=1.0), meshcat=meshcat)
-    result = run(station, html=tmp_path / "replay.html")
+    result = simulate(Scenario(duration=1.0), line_skill, html=tmp_path / "replay.html", meshcat=meshcat)
     html = (tmp_path / "replay.html").read_text()
     assert html.startswith("<!DOCTYPE html>")
     commands = replay_commands(html)
@@ -44,9 +42,13 @@ def test_simulate_command(line_skill_file, tmp_path, capsys):
     assert main(["simulate", "--skill", str(line_skill_file), "--scenario", "draw_lasa", "--duration", "0.5",
                  "--json", str(out)]) == 0
     r = json.loads(out.read_text())
-    assert r["scenario"] == "draw_lasa" and r["duration"] == 0.5
-    assert np.array(r["tcp_path"]).shape[1] == 3 and r["real_time_factor"] > 0
-    assert "real-time factor" in capsys.readouterr().out
+    assert r["scenario"] == "draw_lasa" and r["duration"] == 0.5 and r["kind"] == "plain"
+    path = np.array(r["tcp_path"])
+    assert path.shape == (51, 3) and r["wall_seconds"] > 0
+    assert r["real_time_factor"] == pytest.approx(r["duration"] / r["wall_seconds"])
+    assert abs(path[:, 2] - 0.03).max() < 0.005             # drawn at the scenario's height
+    out = capsys.readouterr().out
+    assert "real-time factor" in out and f"final error {r['final_error_mm']:.1f} mm" in out
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -60,9 +62,8 @@ def test_simulate_bad_input(line_skill_file, capsys, argv, match):
 
 def test_push_is_answered_by_the_field(line_skill):
     """A push mid-run: the hand is displaced, then heads for the target again."""
-    calm = run(build_station(line_skill, Scenario(duration=2.0)))
-    pushed = run(build_station(line_skill, Scenario(duration=2.0, push_force=[0.0, 30.0, 0.0],
-                                                     push_start=0.3, push_duration=0.2)))
+    calm = simulate(Scenario(duration=2.0), line_skill)
+    pushed = simulate(Scenario(duration=2.0, push=Push(force=[0.0, 30.0, 0.0], start=0.3, duration=0.2)), line_skill)
     gap = np.linalg.norm(np.array(pushed["tcp_path"]) - np.array(calm["tcp_path"]), axis=1)
     t = np.array(pushed["times"])
     peak = int(np.argmax(gap))
@@ -76,7 +77,7 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 @pytest.mark.skipif(CHROMIUM is None, reason="needs a headless Chromium (apt-get install chromium)")
 def test_replay_renders_in_a_browser(line_skill, tmp_path):
     meshcat = Meshcat(port=0)
-    run(build_station(line_skill, Scenario(duration=0.5), meshcat=meshcat), html=tmp_path / "replay.html")
+    simulate(Scenario(duration=0.5), line_skill, html=tmp_path / "replay.html", meshcat=meshcat)
     shot = tmp_path / "shot.png"
     subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                     "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -9,8 +9,10 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.safety.riemann import AmbientMetric, GaussianObstacle, PullbackMetric, geodesic
+from ncds_drake.safety import calibration
 from ncds_drake.safety.field import SafetyConfig, SafetyField, xi
+from ncds_drake.safety.riemann import AmbientMetric, GaussianObstacle, PullbackMetric, geodesic
+from ncds_drake.skills import ModulatedSkill
 from ncds_drake.skills.plain import Skill
 
 SKILL = "models/skills/pose.skill"
@@ -48,7 +50,7 @@ def test_metric_is_positive_definite_and_grows_near_the_obstacle(skill, obstacle
         M, M0 = with_obstacle.metric(z).double(), free.metric(z).double()
         assert bool((torch.linalg.eigvalsh(M) > 0).all())
         assert bool((torch.linalg.eigvalsh(M - M0) > -1e-6 * M0.abs().amax()).all())   # M ⪰ M₀ (float32 round-off)
-        zc = _z(field._obstacle_code(obstacle)[None])
+        zc = _z(calibration.obstacle_code(field, obstacle)[None])
         grow_centre = (with_obstacle.volume(zc) / free.volume(zc)).item()
         z_far = _z(skill.encode(skill.dataset.positions[3][-20:]))      # near the target, far from o
         grow_far = (with_obstacle.volume(z_far) / free.volume(z_far)).numpy()
@@ -57,7 +59,7 @@ def test_metric_is_positive_definite_and_grows_near_the_obstacle(skill, obstacle
 
 
 def test_obstacle_share_is_the_position_block_determinant_ratio(skill, obstacle, field):
-    """V_k/V₀ on the position block equals c_k^{d/2}, the closed form ``_shares`` uses."""
+    """V_k/V₀ on the position block equals c_k^{d/2}, the closed form ``volume_shares`` uses."""
     z = _z(_demo_codes(skill, 200))
     m = field.metric
     with torch.no_grad():
@@ -68,7 +70,7 @@ def test_obstacle_share_is_the_position_block_determinant_ratio(skill, obstacle,
         c = AmbientMetric(6, [obstacle]).factor(out[:, :6].double())
         base = J[:, rows].transpose(1, 2) @ J[:, rows]
         ratio = torch.sqrt(torch.linalg.det(c[:, None, None] * base) / torch.linalg.det(base))
-        shares = field._shares(z, field._decode(z), *field._parameters()[:3])[:, 1]
+        shares = field.shares(z)[:, 1]
     np.testing.assert_allclose(ratio.numpy() - 1.0, shares.numpy(), rtol=1e-5, atol=1e-9)
 
 
@@ -91,7 +93,7 @@ def test_decoder_variance_is_flat_on_the_data_and_grows_off_it(skill):
 
 
 def test_alpha_calibration_puts_the_boundary_on_the_real_radius(field):
-    report = field.calibrate(rays=12)
+    report = calibration.calibrate(field, rays=12)
     ratios = report["boundary_relative_radius"][0]
     ok = ratios[np.isfinite(ratios)]
     assert len(ok) >= 8
@@ -126,9 +128,10 @@ def test_xi_hits_its_ends_exactly_or_as_the_paper_writes():
 
 def _on_boundary(field, directions):
     """Latent points where S_O = ρ, along rays from the obstacle's code."""
-    zc = field._obstacle_code(field.obstacles[0])
+    zc = calibration.obstacle_code(field, field.obstacles[0])
     with torch.no_grad():
-        t = field._bisect(lambda z: field.guards(_z(z))[:, 1].numpy() - field.config.rho, zc, directions, 0.0, 3.0)
+        t = calibration.bisect(lambda z: field.guards(_z(z))[:, 1].numpy() - field.config.rho, zc, directions,
+                               0.0, 3.0)
     ok = np.isfinite(t)
     return zc + t[ok, None] * directions[ok]
 
@@ -160,23 +163,38 @@ def test_modulation_is_identity_far_away_and_blocks_the_normal_at_the_boundary(s
 def test_moving_the_obstacle_reshapes_the_field_without_retraining(skill, obstacle):
     field = SafetyField(skill, [obstacle])
     z = _z(_demo_codes(skill, 50))
+    demo = skill.dataset.positions[2]
+    elsewhere = [demo[len(demo) // 3, :3]]
     with torch.no_grad():
         before = field.guards(z)[:, 1].numpy()
-        demo = skill.dataset.positions[2]
-        field.move([demo[len(demo) // 3, :3]])
-        after = field.guards(z)[:, 1].numpy()
+        after = field.guards(z, elsewhere)[:, 1].numpy()          # the centres as an argument
+        moved = field.moved(elsewhere).guards(z)[:, 1].numpy()    # or a field of its own
+        again = field.guards(z)[:, 1].numpy()
     assert np.argmin(before) != np.argmin(after)
+    np.testing.assert_array_equal(after, moved)
+    np.testing.assert_array_equal(again, before)                  # the field itself never moved
     assert field.alphas[0] == pytest.approx(field.analytic_alpha(obstacle))
 
 
+def modulated_and_free(skill, field, starts, steps, step=5):
+    paths = ModulatedSkill(field).rollout(starts, steps, dt=skill.dataset.dt * step)
+    free = skill.rollout(starts, steps, dt=skill.dataset.dt * step)
+    return field.obstacles[0].distance(paths[..., :3]), field.obstacles[0].distance(free[..., :3])
+
+
+def test_a_modulated_rollout_goes_around_the_obstacle(skill, field):
+    demo = skill.dataset.positions[0]
+    modulated, free = modulated_and_free(skill, field, demo[len(demo) // 4], 30, step=10)
+    assert free.min() < 0 < modulated.min()        # unmodulated it would go through
+
+
+@pytest.mark.slow
 def test_modulated_rollouts_never_enter_the_obstacle(skill, field):
     demo = skill.dataset.positions[0]
     starts = np.stack([demo[0], demo[len(demo) // 4], skill.dataset.positions[1][0]])
-    paths = field.rollout(starts, 120, skill.dataset.dt * 5)
-    clearance = field.obstacles[0].distance(paths[:, :, :3])
-    assert clearance.min() > 0
-    free = skill.rollout(starts[:1], 120, skill.dataset.dt * 5)
-    assert field.obstacles[0].distance(free[..., :3]).min() < 0      # unmodulated, it would go through
+    modulated, free = modulated_and_free(skill, field, starts, 120)
+    assert modulated.min() > 0
+    assert free[0].min() < 0                       # unmodulated, it would go through
 
 
 def test_geodesic_is_straight_for_a_flat_metric_and_bends_around_a_bump():
@@ -220,9 +238,11 @@ def test_obstacles_covering_the_target_or_the_start_are_refused(skill, field):
         SafetyField(skill, [GaussianObstacle(tuple(skill.target[:3]), 0.02)])
     start = skill.dataset.positions[0][0]
     with pytest.raises(NCDSError, match="is inside obstacle 0"):
-        SafetyField(skill, [GaussianObstacle(tuple(start[:3]), 0.02)]).rollout(start, 5)
+        ModulatedSkill(SafetyField(skill, [GaussianObstacle(tuple(start[:3]), 0.02)])).rollout(start, 5)
     with pytest.raises(NCDSError, match="covers the skill's target"):
-        SafetyField(skill, list(field.obstacles)).move([skill.target[:3]])
+        field.moved([skill.target[:3]])
+    with pytest.raises(NCDSError, match="covers the skill's target"):
+        ModulatedSkill(field).velocity(start, condition=[skill.target[:3]])
 
 
 def test_a_latent_skill_without_a_variance_network_is_refused(skill, obstacle):

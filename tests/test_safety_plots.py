@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from ncds_drake.plots import safety as sp
 from ncds_drake.errors import NCDSError
+from ncds_drake.plots import safety as sp
+from ncds_drake.safety.field import SafetyConfig, SafetyField
+from ncds_drake.safety.guides import Guide
 from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance
-from ncds_drake.safety.field import Guide, SafetyConfig, SafetyField
 from ncds_drake.skills.plain import Skill
 
 SKILL = "models/skills/pose.skill"

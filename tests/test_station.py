@@ -1,13 +1,16 @@
-"""The Drake station end to end: real plant, real trained skill, short simulations."""
+"""The station and the skill chain, one piece at a time: real plant, real trained skill."""
+
+import dataclasses
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.systems.scenario import ObstacleSpec, Scenario, load_scenario, scenario_names
-from ncds_drake.systems.simulate import run
-from ncds_drake.systems.station import build_station
-from ncds_drake.systems.table_map import TableMap
+from ncds_drake.systems import TableMap, VelocityFieldSystem, add_skill_chain, build_station, load_scenario, simulate
+from ncds_drake.systems.stations.scenario import Cylinder, Planar, Scenario
 
 
 def test_table_map_round_trip():
@@ -20,68 +23,88 @@ def test_table_map_round_trip():
         TableMap(scale=0.0)
 
 
-def test_scenarios_load():
-    assert {"draw_lasa", "push_recovery", "obstacle"} <= set(scenario_names())
-    assert load_scenario("obstacle").obstacles[0].on_demo == pytest.approx(0.45)
-    with pytest.raises(NCDSError, match="unknown scenario"):
-        load_scenario("juggle")
+def test_the_station_exports_its_named_ports(line_skill):
+    station = build_station("draw_lasa", line_skill)
+    d = station.diagram
+    outputs = {d.get_output_port(i).get_name() for i in range(d.num_output_ports())}
+    inputs = {d.get_input_port(i).get_name() for i in range(d.num_input_ports())}
+    assert outputs == {"plant_state", "tcp_pose", "tcp_position"} and inputs == {"actuation"}
+    assert d.GetOutputPort("plant_state").size() == station.plant.num_multibody_states()
+    assert d.GetInputPort("actuation").size() == station.plant.num_actuated_dofs()
+    # the start: the TCP at the skill's start, by inverse kinematics
+    context = station.plant.CreateDefaultContext()
+    station.plant.SetPositions(context, station.q0)
+    p = station.plant.GetFrameByName("panda_tcp").CalcPoseInWorld(context).translation()
+    np.testing.assert_allclose(p, station.skill_map.to_world(station.x_start), atol=2e-4)
 
 
-def test_draw_moves_along_the_field_toward_the_target(line_skill):
-    station = build_station(line_skill, Scenario(duration=1.5))
-    names = {station.diagram.GetSubsystemByName(n).get_name() for n in
-             ("end_effector_state", "velocity_field", "end_effector_command", "controller")}
-    assert len(names) == 4
-    field = station.diagram.GetSubsystemByName("velocity_field")
-    assert field.get_input_port().get_name() == "state" and field.get_input_port().size() == 2
-    assert field.get_output_port().get_name() == "velocity"
-    result = run(station)
+def test_a_user_wires_their_own_controller_to_the_station(line_skill):
+    """The station alone, in the user's Diagram: zero torque, the arm sags under gravity."""
+    station = build_station("draw_lasa", line_skill)
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(station.plant.num_actuated_dofs())))
+    builder.Connect(zero.get_output_port(), station.diagram.GetInputPort("actuation"))
+    simulator = Simulator(builder.Build())
+    station.plant.SetPositions(station.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                               station.q0)
+    z0 = station.diagram.GetOutputPort("tcp_position").Eval(
+        station.diagram.GetMyContextFromRoot(simulator.get_context()))[2]
+    simulator.AdvanceTo(0.3)
+    z1 = station.diagram.GetOutputPort("tcp_position").Eval(
+        station.diagram.GetMyContextFromRoot(simulator.get_context()))[2]
+    assert z1 < z0 - 0.005
+
+
+def test_the_chain_on_top_draws_toward_the_target(line_skill):
+    result = simulate(dataclasses.replace(load_scenario("draw_lasa"), duration=1.5), line_skill)
     path = np.array(result["tcp_path"])
-    skill_path = station.table_map.to_skill(path)
-    target = line_skill.target
-    d = np.linalg.norm(skill_path - target, axis=1)
+    tm = TableMap.centred(*line_skill.dataset.bounds(), centre_W=(0.45, 0.0), width=0.15)
+    skill_path = tm.to_skill(path)
+    d = np.linalg.norm(skill_path - line_skill.target, axis=1)
     assert d[-1] < 0.8 * d[0]                      # it moved toward the target
     step = skill_path[-1] - skill_path[len(skill_path) // 2]
     v = line_skill.velocity(skill_path[len(skill_path) // 2])
     assert step @ v / (np.linalg.norm(step) * np.linalg.norm(v)) > 0.9   # along the field
-    assert abs(path[:, 2] - station.table_map.to_world(target)[2]).max() < 0.01   # height held
-    assert result["real_time_factor"] > 0
+    assert abs(path[:, 2] - tm.to_world(line_skill.target)[2]).max() < 0.01   # height held
 
 
-def test_skill_of_wrong_dimension(line_skill):
-    from ncds_drake.data import load_dataset
-    from ncds_drake.fields.config import FieldConfig
-    from ncds_drake.training.loop import TrainConfig
-    from ncds_drake.training.plain import train_skill
-    skill4 = train_skill(load_dataset("lasa:Line,Sine"), FieldConfig(dim=4, hidden=(8,)),
-                         TrainConfig(epochs=1, subsample=50, progress=False))
-    with pytest.raises(NCDSError, match="D=4"):
-        build_station(skill4, Scenario())
+def test_the_chain_names_its_systems(line_skill):
+    station = build_station("obstacle", line_skill)
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    chain = add_skill_chain(builder, station, line_skill)
+    assert set(chain.systems) == {"skill_state", "skill", "modulation", "command", "controller"}
+    assert chain.systems["skill"].get_input_port().get_name() == "state"
+    assert {"state", "velocity", "saturated", "update_seconds"} <= set(chain.ports)
+
+
+def test_skill_of_wrong_dimension(pose_latent):
+    with pytest.raises(NCDSError, match="needs a planar skill .* D=6"):
+        build_station("draw_lasa", pose_latent)
+    with pytest.raises(NCDSError, match="6-D pose skill"):
+        build_station("full_pose", pose_latent.latent)
 
 
 def test_obstacle_on_the_start_is_refused(line_skill):
-    scenario = Scenario(obstacles=[ObstacleSpec(radius=0.03, on_demo=0.0)])
+    scenario = Scenario(space=Planar(obstacles=[Cylinder(radius=0.03, on_demo=0.0)]))
     with pytest.raises(NCDSError, match="start"):
-        build_station(line_skill, scenario)
+        simulate(scenario, line_skill, 0.1)
 
 
 def test_start_out_of_reach(line_skill):
     with pytest.raises(NCDSError, match="out of the Panda's reach"):
-        build_station(line_skill, Scenario(centre=[1.6, 0.0]))
+        build_station(Scenario(space=Planar(centre=[1.6, 0.0])), line_skill)
 
 
-def test_bad_obstacle_size(line_skill):
-    with pytest.raises(NCDSError, match="radius"):
-        build_station(line_skill, Scenario(obstacles=[ObstacleSpec(radius=-0.01)]))
+def test_bad_scenario_numbers_are_refused():
+    with pytest.raises(NCDSError, match="radius and height > 0"):
+        Scenario(space=Planar(obstacles=[Cylinder(radius=-0.01)]))
+    with pytest.raises(NCDSError, match="duration must be a positive"):
+        Scenario(duration=0.0)
 
 
 def test_field_system_holds_the_velocity_and_stops_on_nan(line_skill):
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
-
-    from ncds_drake.systems.field_system import VelocityFieldSystem
-
     x = np.array([20.0, 30.0])
     for state, ok in ((x, True), (np.array([np.nan, 0.0]), False)):
         builder = DiagramBuilder()
@@ -92,7 +115,7 @@ def test_field_system_holds_the_velocity_and_stops_on_nan(line_skill):
         if ok:
             simulator.AdvanceTo(0.05)
             ctx = field.GetMyContextFromRoot(simulator.get_context())
-            np.testing.assert_allclose(field.get_output_port().Eval(ctx), line_skill.velocity(x), rtol=1e-6)
+            np.testing.assert_allclose(field.GetOutputPort("velocity").Eval(ctx), line_skill.velocity(x), rtol=1e-6)
         else:
             with pytest.raises(RuntimeError, match="NaN or inf"):
                 simulator.AdvanceTo(0.05)

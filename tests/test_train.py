@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from conftest import SMALL_MODEL, SMALL_TRAIN
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.training.loop import TrainConfig, TrainingError, resolve_device
 from ncds_drake.training.plain import train_skill
-
-from conftest import SMALL_MODEL, SMALL_TRAIN
 
 
 def test_loss_falls_and_rollout_reaches_target(line_skill, line_data):

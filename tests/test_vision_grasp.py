@@ -8,20 +8,32 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from ncds_drake.skills.conditional import ConditionalSkill
 from ncds_drake.data.conditional import ConditionalDataset, lasa_target_conditioning
 from ncds_drake.data.vision import load_vision_set
 from ncds_drake.errors import NCDSError
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.skills.conditional import ConditionalSkill
 from ncds_drake.skills.plain import Skill
+from ncds_drake.systems import load_scenario, simulate
 from ncds_drake.systems.conditional_system import ConditionalSkillSystem
 from ncds_drake.systems.stations.panda import models_dir
-from ncds_drake.systems.vision_grasp import build_vision_grasp, run_vision_grasp
-from ncds_drake.systems.stations.vision_scene import OBJECT_POSITIONS_W, SceneVariation, render_snapshot, sample_variation
-from ncds_drake.training.loop import TrainConfig
+from ncds_drake.systems.stations.vision_scene import (
+    OBJECT_POSITIONS_W,
+    SceneVariation,
+    render_snapshot,
+    sample_variation,
+)
 from ncds_drake.training.conditional import train_conditional_skill
+from ncds_drake.training.loop import TrainConfig
 
 SKILLS = models_dir() / "skills"
+
+
+def vision(duration, **options):
+    """The bundled vision_grasp scenario, grasp only unless a drop skill is given."""
+    import dataclasses
+    sc = load_scenario("vision_grasp")
+    return dataclasses.replace(sc, duration=duration, vision=dataclasses.replace(sc.vision, drop_skill="", **options))
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +64,8 @@ def test_condition_port_gives_the_skills_velocity(target_skill):
     sim.Initialize()
     sim.AdvanceTo(0.02)
     ctx = sys.GetMyContextFromRoot(sim.get_context())
-    assert np.allclose(sys.GetOutputPort("velocity").Eval(ctx), target_skill.velocity(state, condition), atol=1e-5)
+    assert np.allclose(sys.GetOutputPort("velocity").Eval(ctx), target_skill.velocity(state, condition=condition),
+                       atol=1e-5)
     assert np.allclose(sys.GetOutputPort("equilibrium").Eval(ctx), condition, atol=1e-5)
 
 
@@ -63,7 +76,7 @@ def test_missing_condition_is_a_clear_error(target_skill):
 
 
 def test_system_refuses_unconditional_skill(line_skill):
-    with pytest.raises(NCDSError, match="ConditionalSkill"):
+    with pytest.raises(NCDSError, match="needs a conditional skill, got a plain skill"):
         ConditionalSkillSystem(line_skill)
     with pytest.raises(NCDSError, match="hold"):
         ConditionalSkillSystem(Skill.load(SKILLS / "lasa_target.skill"), hold="sometimes")
@@ -79,8 +92,7 @@ def test_bundled_vision_skill_classifies_fresh_renders(grasp):
 
 @pytest.mark.parametrize("position", [0, 2])
 def test_vision_grasp_runs_and_heads_for_the_right_object(grasp, position):
-    station = build_vision_grasp(grasp, position=position, seed=7, duration=2.0)
-    r = run_vision_grasp(station)
+    r = simulate(vision(2.0, position=position, seed=7), grasp)
     path = np.array(r["tcp_path"])
     obj = np.array(r["object_xy"])
     d = np.linalg.norm(path[:, :2] - obj, axis=1)
@@ -95,7 +107,7 @@ def test_live_condition_follows_a_moved_object(grasp):
     conditioned on the first image keeps going to position 0."""
     ends = {}
     for hold in ("live", "first"):
-        r = run_vision_grasp(build_vision_grasp(grasp, position=0, seed=3, duration=2.5, hold=hold, swap=(0.3, 2)))
+        r = simulate(vision(2.5, position=0, seed=3, hold=hold, swap_time=0.3, swap_position=2), grasp)
         ends[hold] = np.array(r["tcp_path"])[-1, :2]
         assert r["swap"] == {"time": 0.3, "to_position": 2}
     d = lambda xy, k: np.linalg.norm(xy - OBJECT_POSITIONS_W[k])  # noqa: E731
@@ -103,13 +115,16 @@ def test_live_condition_follows_a_moved_object(grasp):
     assert d(ends["first"], 0) < d(ends["first"], 2)
 
 
-def test_vision_grasp_bad_input(grasp, target_skill):
-    with pytest.raises(NCDSError, match="image-conditioned"):
-        build_vision_grasp(target_skill)
-    with pytest.raises(NCDSError, match="position"):
-        build_vision_grasp(grasp, position=3)
+def test_vision_grasp_bad_input(grasp, target_skill, bundled):
+    import dataclasses
+    with pytest.raises(NCDSError, match="conditions the skill on a camera image"):
+        simulate(vision(0.1), bundled["pose"])
+    with pytest.raises(NCDSError, match="needs a 6-D pose skill"):
+        simulate(vision(0.1), target_skill)
+    with pytest.raises(NCDSError, match="position must be 0, 1 or 2"):
+        vision(0.1, position=3)
     with pytest.raises(NCDSError, match="field_rate"):
-        build_vision_grasp(grasp, field_rate=0.0)
+        dataclasses.replace(vision(0.1), field_rate=0.0)
 
 
 def test_wrong_image_size_through_the_port(grasp):
@@ -151,7 +166,9 @@ def test_image_encoder_trains_on_a_small_rendered_set():
     assert losses[-1] < 0.5 * losses[0]
     assert (sk.classify(np.stack(images)).argmax(1) == np.array(labels)).mean() >= 0.9
     nominal = render_snapshot(SceneVariation.nominal(1))
-    assert np.allclose(sk.velocity(sk.tasks[1].target, nominal)[:3], 0.0, atol=0.05)
+    assert np.allclose(sk.velocity(sk.tasks[1].target, condition=nominal)[:3], 0.0, atol=0.05)
+    assert sk.task_images.shape == (3, 64, 64, 3)                         # one example image per task, kept
+    assert [int(np.argmax(sk.classify(sk.condition_of(k)))) for k in range(3)] == [0, 1, 2]
 
 
 def _thin(task):
@@ -171,6 +188,5 @@ def test_vision_grasp_replay(grasp, tmp_path):
     """With Meshcat: the demos and the true position's grasp point are drawn, the replay is written."""
     from pydrake.geometry import Meshcat
     drop = Skill.load(SKILLS / "vision_drop.skill")
-    station = build_vision_grasp(grasp, drop, position=1, seed=0, duration=0.5, meshcat=Meshcat(port=0))
-    r = run_vision_grasp(station, html=tmp_path / "v.html")
+    r = simulate(vision(0.5, position=1, seed=0), grasp, drop=drop, meshcat=Meshcat(port=0), html=tmp_path / "v.html")
     assert (tmp_path / "v.html").stat().st_size > 10000 and r["predicted_at_start"] == 1

@@ -62,8 +62,8 @@ def test_images_differ_more_between_positions_than_within(vision):
 
 
 def test_demos_start_and_end_where_they_should(vision, raw):
-    from ncds_drake.systems.pose import POSE_CENTRE
     from ncds_drake.systems.generators.vision_set import GRASP_STARTS_W
+    from ncds_drake.systems.pose import POSE_CENTRE
 
     starts = GRASP_STARTS_W - np.asarray(POSE_CENTRE)
     for k in range(3):
@@ -91,8 +91,8 @@ def test_demos_start_and_end_where_they_should(vision, raw):
 
 
 def test_demo_states_are_forward_kinematics(raw):
-    from ncds_drake.systems.pose import PoseMap
     from ncds_drake.systems.generators.vision_set import PoseIK
+    from ncds_drake.systems.pose import PoseMap
 
     ik = PoseIK()
     pick = np.linspace(0, len(raw["grasp_t"]) - 1, 9).astype(int)
@@ -158,7 +158,12 @@ def test_scene_variation_and_camera_checks():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.sensors import RgbdSensorDiscrete
 
-    from ncds_drake.systems.stations.vision_scene import OBJECT_POSITIONS_W, SceneVariation, add_camera, sample_variation
+    from ncds_drake.systems.stations.vision_scene import (
+        OBJECT_POSITIONS_W,
+        SceneVariation,
+        add_camera,
+        sample_variation,
+    )
 
     rng = np.random.default_rng(0)
     for label in range(3):

@@ -3,7 +3,7 @@
 The stand-in for the paper's vision-conditioned skill ("a soft object at three table
 positions, a camera captures an image of the scene; 50 snapshots per position; grasp
 and drop demonstrations"), rendered and solved in Drake by
-``python -m ncds_drake.systems.vision_set`` and shipped as ``models/demos/vision_grasp.npz``.
+``python -m ncds_drake.systems.generators.vision_set`` and shipped as ``models/demos/vision_grasp.npz``.
 This loader needs numpy only.
 
 * ``images`` (N, H, W, 3) uint8 RGB, ``labels`` (N,) the object's position 0..K−1;
@@ -23,7 +23,7 @@ from ncds_drake.files import read_npz
 
 FORMAT = "ncds-drake-vision-grasp"
 VERSION = 1
-REGENERATE = "python -m ncds_drake.systems.vision_set"
+REGENERATE = "python -m ncds_drake.systems.generators.vision_set"
 UNITS = "m, rad"
 TASKS = ("grasp", "drop")
 _DEMO_KEYS = ("x", "xdot", "t", "lengths", "labels", "q")

@@ -255,7 +255,8 @@ def _cert_report(results, out: Path, command: str) -> str:
             rows.append(paper[key])
         text.append(f"### {title}\n\n" + _table(["model", *FIVE], rows))
     _cert_bars(results, out, command)
-    return ("\n\n".join(text) + "\n\nFigure: accuracy_and_audit.png. `potential` contracts in the identity metric (∂f/∂x = −∇²φ ≼ −μI); `metric` "
+    return ("\n\n".join(text) + "\n\nFigure: accuracy_and_audit.png. `potential` contracts in the identity metric "
+            "(∂f/∂x = −∇²φ ≼ −μI); `metric` "
             "contracts in M(x) = J_ψᵀJ_ψ, so its audit row is the generalized Jacobian in that metric and its "
             "Euclidean neighbour distances may grow for a while. Audit: 40×40 grid plus 1000 random points; "
             "a clean row is no violation at those points, the certified rows also hold by construction.")

@@ -1,6 +1,6 @@
 """A certified field: contraction in a learned metric (``--model metric``).
 
-ψ is a bijective spline flow on R^D (``flows.py``) and, in its coordinates y = ψ(x), the
+ψ is a bijective spline flow on R^D (``latent.flows``) and, in its coordinates y = ψ(x), the
 field is linear and contracting:
 
     g(y) = −A (y − ψ(x*)),   A = LLᵀ + μI + (S − Sᵀ),
@@ -11,8 +11,10 @@ Jacobian −A has symmetric part −(LLᵀ + μI) ≼ −μI: y-distances shrink
 Θ(x) = J_ψ(x) this is contraction of f in the metric M(x) = J_ψᵀJ_ψ (the paper's Theorem
 contraction_invariance with d = D): the generalized Jacobian (Θ̇ + Θ ∂f/∂x)Θ⁻¹ equals −A.
 The equilibrium is x* (f(x*) = 0) and, ψ being a bijection, it is unique and globally
-exponentially stable. Euclidean distances may still grow for a while, by at most the
-condition number of J_ψ; the skew part S lets curves turn. μ is the config's ``epsilon``.
+exponentially stable. Euclidean distances may still grow for a while: two curves x(t),
+x'(t) stay within ‖x(t) − x'(t)‖ ≤ sup‖J_ψ⁻¹‖ · sup‖J_ψ‖ · e^{−μt} ‖x(0) − x'(0)‖, the
+suprema over the region the curves sweep (not the condition number at one point). The
+skew part S lets curves turn. μ is the config's ``epsilon``.
 """
 
 import torch
@@ -57,9 +59,8 @@ class MetricField(nn.Module):
 
     def inference(self, x: torch.Tensor, y_star: torch.Tensor) -> torch.Tensor:
         """The same f(x) for queries (no graph kept): ψ(x*) = ``y_star`` given, and J_ψ by one
-        batched reverse pass (D grad outputs at once). Measured on the bundled 2-D latent
-        fields: 4.2 ms against 6.5 ms for ``forward`` (forward mode through the spline flow
-        takes 22 ms, compiled or not; compiling ψ saves nothing once its backward runs)."""
+        batched reverse pass (D grad outputs at once): faster than ``forward``, and much faster
+        than forward mode through the spline flow (``benchmarks/bench_latent.py``)."""
         D = x.shape[-1]
         with torch.enable_grad():
             xi = x.detach().requires_grad_(True)

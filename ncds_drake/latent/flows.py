@@ -36,8 +36,8 @@ class SplineFlow(nn.Module):
     def with_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(ψ(x), J_ψ(x)): (B, D) and (B, D, D), exact, by D reverse-mode passes.
 
-        (Measured here: 6× faster than vmapped forward mode for small batches, 2.4× for a
-        training step.) Differentiable when grad mode is on, detached otherwise.
+        (Faster here than vmapped forward mode, for small batches and for a training step.)
+        Differentiable when grad mode is on, detached otherwise.
         """
         keep_graph = torch.is_grad_enabled()
         with torch.enable_grad():

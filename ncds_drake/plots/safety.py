@@ -152,7 +152,7 @@ def obstacle_maps(field, n: int = 60, pad: float = 0.25, obstacle: int = 0) -> d
     o = field.obstacles[obstacle]
     s = field.metric.ambient.position_start
     with torch.no_grad():
-        x = field._decode(z)
+        x = field.decode(z)
         volume = field.metric.volume(z).numpy()
         share = field.shares(z)[:, 1 + obstacle].numpy()
         calibrated = field.fields(z)[:, 1 + obstacle].numpy()

@@ -33,9 +33,10 @@ away from the unsafe region (nᵀf ≥ 0) keeps its normal component, λ_n = 1; 
 outside the data region may move in, never further out.
 
 **Concave obstacles** (eq. modulation_riemannian): β = (1 − Ξ(S_O; 0, 1)) exp(−(‖G_O v‖/‖v‖)²/2w_β²)
-rises as the modulation stalls the flow (and is exactly 0 where S_O ≥ ν), and g = ‖f‖ t is tangent to the level of S (t ⊥ n). The side
-t is chosen by a geodesic to the target under M(z) (``safety.guides``): t is the tangent-plane part
-of the direction to the geodesic's next node.
+rises as the modulation stalls the flow (and is exactly 0 where S_O ≥ ν), and g = ‖f‖ t is
+tangent to the level of S (t ⊥ n). The side t is chosen by a geodesic to the target under
+M(z) (``safety.guides``): t is the tangent-plane part of the direction to the geodesic's
+next node.
 
 The tangential field is opt-in (``SafetyConfig(tangential=True)``): on a concave union of
 spheres it frees some stalled starts but lets others in along the crease where two spheres

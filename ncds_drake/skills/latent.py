@@ -1,6 +1,6 @@
 """A latent skill: NCDS learned in the VAE's latent space, decoded to the ambient space.
 
-In the chart u = Φ⁻¹(x) = [z, z_e] (``latent.py``) the dynamics are
+In the chart u = Φ⁻¹(x) = [z, z_e] (``latent.vae``) the dynamics are
 
     ż   = s(‖z_e‖) f(z)      the latent NCDS field, gated by s,
     ż_e = −k z_e             the transition back onto the decoder's manifold,
@@ -143,11 +143,11 @@ class LatentSkill(SkillBase, kind="latent"):
     def compile(self, tolerance: float = 1e-3) -> "LatentSkill":
         """Compile the chart's two passes, u = Φ⁻¹(x) and the JVP of Φ, with ``torch.compile``
         (cached on disk by torch); the latent field stays eager (for the certified ``metric``
-        model through ``MetricField.inference``: compiling its autograd passes was 7–45% off,
-        and its forward mode is slower). The compiled query is checked against the eager one
-        on the demonstrations and refused if any velocity differs by more than ``tolerance``
-        (relative; float32 round-off alone puts eager queries of the bundled skills up to
-        1.7e-4 from float64). Without a C++ compiler it fails clearly."""
+        model through ``MetricField.inference``: compiled, its autograd passes disagreed with
+        eager far beyond round-off, and its forward mode is slower). The compiled query is
+        checked against the eager one on the demonstrations and refused if any velocity
+        differs by more than ``tolerance`` (relative; float32 round-off alone is of order
+        1e-4). Without a C++ compiler it fails clearly."""
         x = torch.as_tensor(np.concatenate([p[::25] for p in self.dataset.positions]), dtype=self.dtype)
         self.compiled, self.fast_latent = None, None
         with torch.no_grad():

@@ -52,7 +52,7 @@ def draw_planar(meshcat, skill, table_map: TableMap) -> None:
     lo, hi = (table_map.to_world(c) for c in enlarge(*skill.dataset.bounds(), 0.5))
     centre = 0.5 * (lo + hi)
     span = float(np.max(np.abs(hi - lo)))
-    meshcat.SetCameraPose(centre + np.array([0.9, -1.2, 1.6]) * span, centre)
+    meshcat.SetCameraPose(centre + np.array([-0.3, 1.4, 1.3]) * span, centre)   # from the side, the hand beside the drawing
     draw_demos(meshcat, skill, table_map)
     draw_field(meshcat, skill, table_map)
 
