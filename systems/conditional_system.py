@@ -48,8 +48,8 @@ class ConditionalSkillSystem(SkillSystem):
     """
 
     def __init__(self, skill, rate: float = 30.0, hold: str = "first"):
-        if not skill.is_conditional or not hasattr(skill, "encode_condition"):
-            raise NCDSError(f"ConditionalSkillSystem needs a conditional skill, got a {skill.kind} skill; "
+        if skill.kind not in ("conditional", "conditional-latent"):
+            raise NCDSError(f"ConditionalSkillSystem needs a task-conditional skill, got a {skill.kind} skill; "
                             "use skill_system(skill) for any kind")
         if hold not in HOLDS:
             raise NCDSError(f"hold must be one of {HOLDS}, got {hold!r}")

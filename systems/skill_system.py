@@ -10,12 +10,22 @@ from ncds_drake.systems.skill_base import DEFAULT_RATE, SkillSystem
 
 
 def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False) -> SkillSystem:
-    """The LeafSystem for ``skill`` of any kind, updated ``rate`` times a second (default by
-    kind, ``DEFAULT_RATE``): ``VelocityFieldSystem`` (plain), ``LatentSkillSystem`` (latent;
-    also ``latent_state``, ``manifold_distance``), ``ConditionalSkillSystem`` (conditional
-    and conditional-latent: a ``condition`` input, ``hold`` = ``first`` or ``live``) or
-    ``ModulatedSkillSystem`` (modulated: an ``obstacles`` input). ``compile`` puts a
-    latent or modulated skill's query through ``torch.compile``."""
+    """The Drake system of a skill of any kind: input ``state``, output ``velocity``.
+
+    Arguments:
+        skill: A :class:`~ncds_drake.skills.SkillBase` (``load_skill`` reads any file).
+        rate: Updates per second [Hz], the velocity held between them (default by kind,
+            ``DEFAULT_RATE``).
+        hold: A conditional skill's condition: encoded at t = 0 only (``first``, the
+            paper's) or every update (``live``).
+        compile: Put a latent or modulated skill's query through ``torch.compile``.
+
+    Returns:
+        A ``VelocityFieldSystem`` (plain), ``LatentSkillSystem`` (latent; also
+        ``latent_state``, ``manifold_distance``), ``ConditionalSkillSystem`` (conditional and
+        conditional-latent: a ``condition`` input) or ``ModulatedSkillSystem`` (modulated: an
+        ``obstacles`` input).
+    """
     if not isinstance(skill, SkillBase):
         raise NCDSError(f"skill_system takes a skill (an ncds_drake.skills.SkillBase: load one with load_skill), "
                         f"got {type(skill).__name__}")

@@ -76,7 +76,7 @@ def test_missing_condition_is_a_clear_error(target_skill):
 
 
 def test_system_refuses_unconditional_skill(line_skill):
-    with pytest.raises(NCDSError, match="needs a conditional skill, got a plain skill"):
+    with pytest.raises(NCDSError, match="needs a task-conditional skill, got a plain skill"):
         ConditionalSkillSystem(line_skill)
     with pytest.raises(NCDSError, match="hold"):
         ConditionalSkillSystem(Skill.load(SKILLS / "lasa_target.skill"), hold="sometimes")

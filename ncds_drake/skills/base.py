@@ -148,7 +148,16 @@ class SkillBase(abc.ABC):
 
     # The queries every kind answers.
     def velocity(self, x, *, condition=None) -> np.ndarray:
-        """ẋ = f(x; ϖ) for one state (D,) or a batch (B, D); returns the same leading shape."""
+        r"""The velocity the skill commands, :math:`\dot x = f(x; \varpi)`.
+
+        Arguments:
+            x: One state, shape (D,), or a batch, shape (B, D), in the dataset's units.
+            condition: The raw condition ϖ of a conditional skill (one, or one per state);
+                ``None`` for an unconditional one.
+
+        Returns:
+            ẋ with the leading shape of ``x``, float64. A non-finite value is an NCDSError.
+        """
         xt, single = self.states(x)
         with torch.no_grad():
             v = self.field_at(condition, len(xt))(xt)
@@ -156,26 +165,47 @@ class SkillBase(abc.ABC):
         return v[0] if single else v
 
     def jacobian(self, x, *, condition=None) -> np.ndarray:
-        """∂f/∂x of the realized field by autograd: (D, D) or (B, D, D)."""
+        r"""The Jacobian :math:`\partial f / \partial x` of the field the code computes, by
+        autograd (what ``ncds-drake certify`` audits; not the designed Ĵ).
+
+        Arguments:
+            x: One state (D,) or a batch (B, D).
+            condition: As for :meth:`velocity`.
+
+        Returns:
+            (D, D) or (B, D, D), float64.
+        """
         xt, single = self.states(x)
         J = jacobian_of(self.field_at(condition, len(xt)), xt).detach().numpy().astype(np.float64)
         return J[0] if single else J
 
     def rollout(self, x0, steps: int, *, dt=None, method: str = "rk4", condition=None) -> np.ndarray:
-        """Integral curves from x0 (D,) or (B, D): (steps + 1, D) or (B, steps + 1, D).
+        r"""Integral curves of :math:`\dot x = f(x; \varpi)` from x0.
 
-        ``dt`` defaults to the demonstrations' mean sampling interval; a (B,) array gives
-        each start its own step (fixed-step methods). ``method`` is ``rk4``/``midpoint``/
-        ``euler`` or any torchdiffeq method (``dopri5``, …).
+        Arguments:
+            x0: One start (D,) or a batch (B, D).
+            steps: The number of steps.
+            dt: The step [s]; default ``default_dt(condition)``, the demonstrations' mean
+                sampling interval; a (B,) array gives each start its own step (fixed-step
+                methods).
+            method: ``rk4``, ``midpoint``, ``euler`` or any torchdiffeq method (``dopri5``, …).
+            condition: As for :meth:`velocity`.
+
+        Returns:
+            (steps + 1, D) or (B, steps + 1, D), float64, the start included.
         """
         xt, single = self.states(x0, "x0")
         steps = positive_int(steps, "steps")
-        dt = rollout_step(dt, len(xt), method, self.dataset.dt, self.dtype)
+        dt = rollout_step(dt, len(xt), method, self.default_dt(condition), self.dtype)
         with torch.no_grad():
             path = self.chart_rollout(xt, steps, dt, method, condition).numpy().astype(np.float64)
         if not np.all(np.isfinite(path)):
             raise NCDSError(f"the rollout left the finite range (dt={dt} may be too large for {method})")
         return path[0] if single else path
+
+    def default_dt(self, condition) -> float:
+        """A rollout's step when none is given: the demonstrations' mean sampling interval."""
+        return self.dataset.dt
 
     def bind(self, condition) -> "SkillBase":
         """The skill at one condition; an unconditional skill is its own binding (``None``)."""
@@ -244,8 +274,17 @@ def read_skill_file(path) -> dict:
 
 
 def load_skill(path) -> SkillBase:
-    """The skill in ``path``, of whatever kind its header names; any problem is one
-    :class:`SkillFileError` naming the file."""
+    """Reads a skill file of any kind.
+
+    Arguments:
+        path: A file written by ``SkillBase.save`` (``torch.load(weights_only=True)``: nothing
+            in it is unpickled as code).
+
+    Returns:
+        The skill, of the kind its header names (``KINDS``). Any problem — missing,
+        truncated, corrupt, foreign, newer, inconsistent — is one :class:`SkillFileError`
+        naming the file.
+    """
     d = read_skill_file(path)
     kind = d.get("kind", "plain")
     if kind not in KINDS:

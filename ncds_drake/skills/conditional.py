@@ -142,6 +142,10 @@ class ConditionalSkill(SkillBase, kind="conditional"):
         other.center = self.center.to(dtype)
         return other
 
+    def default_dt(self, condition) -> float:
+        """The first task's mean sampling interval (the tasks may differ)."""
+        return self.tasks[0].dt
+
     def condition_of(self, k: int):
         """Task k's raw condition: its vector, the label k, or (image skills) the example image
         of task k stored at training."""

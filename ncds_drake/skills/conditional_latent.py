@@ -108,6 +108,10 @@ class ConditionalLatentSkill(SkillBase, kind="conditional-latent"):
         return LatentSkill(self.vae, bound, self.tasks[bound.task], {**self.metadata, "bound_task": bound.task},
                            self.transition)
 
+    def default_dt(self, condition) -> float:
+        """The sampling interval of the task nearest the condition (the bound skill's)."""
+        return self.bind(condition).dataset.dt
+
     def field_at(self, condition, batch: int) -> Field:
         return self.bind(condition).field
 

@@ -155,11 +155,22 @@ def run_scenario(run: Run, duration: float | None = None, html=None, png=None) -
 
 def simulate(scenario, skill, duration: float | None = None, html=None, meshcat=False, drop=None,
              png=None) -> dict:
-    """Run ``skill`` in ``scenario`` (a Scenario, a bundled name or a YAML file) and measure it.
+    """Runs a skill in a scenario on the simulated Panda and measures the run.
 
-    ``meshcat``: True serves a Meshcat (its address is in the result, ``meshcat_url``), or
-    pass your own ``Meshcat``; a replay ``html`` file starts one too. Nothing waits for a
-    browser. ``drop``: the vision scenario's drop skill (default: the scenario's file)."""
+    Arguments:
+        scenario: A ``Scenario``, a bundled scenario's name or a YAML file.
+        skill: Any skill the scenario's space runs (``station.check_skill_for``).
+        duration: Simulated seconds (default the scenario's).
+        html: Write a standalone Meshcat replay here (starts a Meshcat).
+        meshcat: True serves a Meshcat (its address is the result's ``meshcat_url``), or a
+            ``Meshcat`` of your own. Nothing waits for a browser.
+        drop: The vision scenario's drop skill (default: the scenario's ``drop_skill``).
+        png: A safety region's latent map with the latent path, as a PNG.
+
+    Returns:
+        The result dictionary (``results.measure``): errors, paths, clearances, the
+        real-time factor. A failure inside the run is an NCDSError naming the time.
+    """
     viewer = meshcat if isinstance(meshcat, Meshcat) else (Meshcat() if (meshcat or html) else None)
     result = run_scenario(build_run(scenario, skill, viewer, drop), duration, html, png)
     if viewer is not None:
