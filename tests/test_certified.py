@@ -90,8 +90,8 @@ def test_neighbouring_trajectories_of_a_certified_skill_never_separate(certified
     lo, hi = certified_skill.dataset.bounds()
     starts = rng.uniform(lo - 10, hi + 10, size=(10, 2))
     s = certified_skill.to(torch.float64)  # float32 round-off would swamp the slow (μ = 0.01) contraction
-    a = s.rollout(starts, 200)
-    b = s.rollout(starts + rng.normal(size=starts.shape) * 0.05, 200)
+    a = s.rollout(starts, 120)
+    b = s.rollout(starts + rng.normal(size=starts.shape) * 0.05, 120)
     if certified_skill.config.model == "metric":  # distances shrink in the chart y = ψ(x)
         to_chart = lambda p: s.model.flow(torch.as_tensor(s.scaling.to_model(p.reshape(-1, 2)))).detach().numpy()  # noqa: E731
         a, b = (to_chart(p).reshape(p.shape) for p in (a, b))

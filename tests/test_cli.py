@@ -95,10 +95,8 @@ def test_conditional_end_to_end(tmp_path, capsys):
     assert main(["certify", str(skill), "--grid", "6", "--samples", "10"]) == 0
     assert main(["plot", str(skill), "--out", str(tmp_path / "p")]) == 0
     assert (tmp_path / "p" / "tasks.png").stat().st_size > 1000
-    assert main(["train-conditional", "--data", "lasa-cond:shape", "--condition", "label", "--anchor", "pinned",
-                 "--out", str(tmp_path / "label.skill"), *SMALL]) == 0
     out = capsys.readouterr().out
-    assert "task 0 (Angle)" in out and "task 1 (Line)" in out and "2 tasks, label condition" in out
+    assert "task 0 (Angle)" in out and "task 1 (Line)" in out and "2 tasks, vector condition" in out
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -117,6 +117,7 @@ def test_shape_conditioning_reproduces_both_shapes_from_one_network(shape_skill)
         assert np.linalg.norm(paths[:, -1] - task.target, axis=1).max() < 2.0
 
 
+@pytest.mark.slow
 def test_target_conditioning_reaches_each_asked_target(target_skill):
     sk = target_skill
     base = sk.tasks[4]                                   # the shape at (0, 0)

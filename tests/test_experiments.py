@@ -10,7 +10,7 @@ from ncds_drake.experiments import EXPERIMENTS, run_experiment
 from ncds_drake.experiments.backend import run_tasks
 
 # The quick runs of the long sweeps take 10–100 s each here: they run in the slow suite.
-SLOW = {"certified", "ablations", "accuracy", "lasa-contraction"}
+SLOW = {"certified", "ablations", "accuracy", "lasa-contraction", "symmetry", "latent-accuracy"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(EXPERIMENTS)])

@@ -25,7 +25,7 @@ def panda_latent():
     return quick_latent("panda-v")
 
 
-@pytest.mark.parametrize("spec, dim", [("lasa8d", 8), ("lasa44", 44)])
+@pytest.mark.parametrize("spec, dim", [("lasa8d", 8), pytest.param("lasa44", 44, marks=pytest.mark.slow)])
 def test_short_training_on_stacked_lasa(spec, dim, tmp_path):
     skill = quick_latent(spec)
     assert skill.dim == dim and skill.latent_dim == 2

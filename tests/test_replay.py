@@ -87,5 +87,7 @@ def test_replay_renders_in_a_browser(line_skill, tmp_path):
     image = plt.imread(shot)[..., :3]
     assert image.shape[:2] == (600, 800)
     assert image.std() > 0.03                       # not blank
-    table = np.abs(image - np.array([0.78, 0.64, 0.45])).sum(-1) < 0.25   # the table's wood colour
-    assert table.mean() > 0.005
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    table = (r > g) & (g > b) & (r - b > 0.12)      # the table's warm wood, lit from any side
+    dark = image.max(axis=-1) < 0.15                # the robot's black drives, the demonstrations
+    assert table.mean() > 0.1 and dark.mean() > 0.005
