@@ -8,8 +8,8 @@ diffeomorphism of all of R^D (model coordinates live in about [−1, 1]).
 
 The knot networks use a smooth activation (SiLU). zuko's default, ReLU, makes ψ only
 piecewise C¹ in the conditioning coordinates: J_ψ then jumps across hyperplanes, the
-field J_ψ⁻¹ g jumps with it, and we measured curves sliding along such a surface while
-their chart distance grew by 11% per step. With SiLU, ψ is C¹ everywhere.
+field J_ψ⁻¹ g jumps with it, and curves slid along such a surface while their chart
+distance grew step after step. With SiLU, ψ is C¹ everywhere.
 """
 
 import torch

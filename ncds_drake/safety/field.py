@@ -9,8 +9,9 @@ scaled distance field S (autograd). Since E is orthonormal, G_M = λ_n n nᵀ + 
 **The scaled distance field.** The paper rescales a distance field by the inverse metric
 volume, S = α/V̄(z), with normalised volumes V̄ and α chosen on a latent grid so that the
 ρ-level of S lies on the real obstacle. With one α for the whole field this cannot work
-here: on the bundled pose skill the obstacle-free volume V₀ varies 35× across the data's
-latent box (the flow stretches unevenly), so one level of V is not one obstacle boundary.
+here: on the bundled pose skill the obstacle-free volume V₀ varies by more than an order
+of magnitude across the data's latent box (the flow stretches unevenly), so one level of V
+is not one obstacle boundary.
 We therefore normalise each unsafe cause by the volume it multiplies, and take a smooth
 minimum of one field per cause (``pullback`` metrics from ``riemann.py``):
 

@@ -20,7 +20,7 @@ generative models" (ICLR). On the data σ ≈ σ_d, the demonstrations' own reco
 error; away from them σ grows without bound, so J_σ, and with it V(z), grows off the
 data: that is what marks the region outside the demonstrations as unsafe. (The VAE's own
 softplus-MLP variance net does not grow off the data: probed on the bundled pose skill,
-its σ varies by ±60% without a trend from the demos out to 5 box half-widths.)
+its σ wanders up and down without a trend from the demos out to 5 box half-widths.)
 
 Geodesics minimise the discretised curve energy E = Σ_i Δz_iᵀ M(z̄_i) Δz_i · N over the
 interior points of a polyline with fixed ends (no maintained library does this for a

@@ -273,8 +273,9 @@ def snapshot_postures(demos: dict, along: int = 0, seed: int = 0) -> np.ndarray:
     """The Panda postures the snapshots are taken at (9-entry q): the 7 grasp starts, and
     ``along`` postures from random samples of random grasp demos of any position (the arm
     anywhere in the image, uncorrelated with where the toy lies). With ``along=40`` the
-    frozen small CNN's held-out label accuracy fell to 83–90% (from 100%), so the bundled
-    set uses the starts only: the paper's "initial image"."""
+    frozen small CNN's held-out label accuracy fell well below that of the starts alone
+    (docs/benchmarks/conditional.md), so the bundled set uses the starts only: the paper's
+    "initial image"."""
     firsts = np.concatenate([[0], np.cumsum(demos["grasp_lengths"])[:-1]])
     starts = firsts[demos["grasp_labels"] == 0]
     rng = np.random.default_rng(seed)
