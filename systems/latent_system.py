@@ -2,7 +2,6 @@
 
 import numpy as np
 import torch
-from pydrake.systems.primitives import LogVectorOutput
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems.skill_base import SkillSystem
@@ -49,17 +48,3 @@ class LatentSkillSystem(SkillSystem):
         u = u[0].double().numpy()
         d = self.skill.latent_dim
         return {self._velocity: v[0].double().numpy(), self._latent: u[:d], self._distance: [np.linalg.norm(u[d:])]}
-
-
-def log_manifold_distance(builder, field_system, loggers: dict, period: float = 0.01) -> None:
-    """Log ‖z_e‖ when the field system has a ``manifold_distance`` output (latent skills)."""
-    if field_system.HasOutputPort("manifold_distance"):
-        loggers["manifold_distance"] = LogVectorOutput(field_system.GetOutputPort("manifold_distance"), builder, period)
-
-
-def manifold_report(loggers: dict, context) -> dict:
-    """The largest and the final distance to the decoder's manifold during a run (latent skills)."""
-    if "manifold_distance" not in loggers:
-        return {}
-    r = loggers["manifold_distance"].FindLog(context).data().ravel()
-    return {"manifold_distance_max": float(r.max()), "manifold_distance_final": float(r[-1])}
