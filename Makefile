@@ -26,12 +26,12 @@ test-all: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check ncds_drake systems tests benchmarks examples
 
-# The default LASA skill twice: the default `target` anchor (provably reaches the target)
-# and the paper's `learned` anchor (more flexible, no such guarantee); see README.
+# The LASA skill twice: the default (the certified `metric` model: contracts by construction)
+# and the paper's NCDS (`--model ncds`: its realized field expands in places; certify says where).
 demo: $(STAMP)
-	@for anchor in target learned; do \
-	  out=$(DEMO)/$(SHAPE)-$$anchor; \
-	  $(VENV)/bin/ncds-drake train --data lasa:$(SHAPE) --anchor $$anchor --out $$out/skill.skill && \
+	@for model in metric ncds; do \
+	  out=$(DEMO)/$(SHAPE)-$$model; \
+	  $(VENV)/bin/ncds-drake train --data lasa:$(SHAPE) --model $$model --out $$out/skill.skill && \
 	  $(VENV)/bin/ncds-drake evaluate $$out/skill.skill --json $$out/evaluation.json && \
 	  $(VENV)/bin/ncds-drake certify $$out/skill.skill --json $$out/certificate.json && \
 	  $(VENV)/bin/ncds-drake plot $$out/skill.skill --out $$out || exit 1; \
@@ -62,13 +62,13 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_safety.py
 	$(PY) benchmarks/bench_conditional.py
 
-# The bundled skills the Drake examples use (pinned anchor: exact target): the planar Angle,
+# The bundled skills the Drake examples use: the planar Angle (the default certified model),
 # and the latent pose (R³×SO(3)), reach (R³×SO(3), to a grasp pose) and Panda V (joint space)
 # skills, 2-D latent spaces; the conditional ones: LASA target and shape conditioning, and the
 # image-conditioned grasp and drop skills (target anchor, ε = 1: every start reaches x*(image), and the realized field contracts).
 # `python -m ncds_drake.systems.generators.vision_set` regenerates their rendered set (models/demos).
 skill: $(STAMP)
-	$(VENV)/bin/ncds-drake train --data lasa:Angle --anchor pinned --out models/skills/angle.skill
+	$(VENV)/bin/ncds-drake train --data lasa:Angle --out models/skills/angle.skill
 	$(VENV)/bin/ncds-drake train --data pose --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/pose.skill
 	$(VENV)/bin/ncds-drake train --data reach --latent-dim 2 --model metric --anchor pinned --max-time 240 --out models/skills/reach.skill
 	$(VENV)/bin/ncds-drake train-conditional --data lasa-cond:target --anchor pinned --hidden 128,128 --subsample 8 --epochs 200 --out models/skills/lasa_target.skill

@@ -1,81 +1,114 @@
-"""Accuracy and training time on LASA-2D (issue targets, on this machine):
+"""The default skill against the paper's NCDS on LASA-2D (issue targets, on this machine):
 
-- the paper's "DTWD" (Chamfer-style, LASA mm), rollouts from each demonstration's start,
-  averaged over the demos of Angle, Sine, Sharpc, Line, Multi_Models_1: ≤ 1.37 (the
-  paper's NCDS), aiming below 0.72 (its best baseline, Euclideanizing flows);
-- training one shape to that accuracy in ≤ 60 s wall on this 2-core machine.
+- paper "DTWD" (Chamfer-style, LASA mm), rollouts from each demonstration's start with its
+  own sampling interval and length: mean ≤ 1.37 over Angle, Sine, Sharpc, Line,
+  Multi_Models_1 (the paper's NCDS), no shape above 2.0; the same on shapes nobody tuned on;
+- zero audit violations of the realized field (in the model's metric) on the demo box grown
+  by 50% and by 200%;
+- time outside the demonstration region (of 1000 grid steps) no worse than NCDS with
+  state-independent ε;
+- every grid curve within 1% of the demos' extent of the target after twice the mean
+  demonstration duration, and none leaving the box grown by 200%;
+- training ≤ 60 s per shape; one velocity query ≤ 0.25 ms.
 
-Every anchor mode is trained with the default settings otherwise; ``converged`` is the
-fraction of 100 grid integral curves (over the demo box enlarged 50%) that end within 2%
-of the demos' extent of the target after 100 s (RK4, dt = 0.05 s): a spurious attractor,
-or a far field too weak to return in that time, shows up here.
-Run: python benchmarks/bench_accuracy.py [--anchors target learned pinned] [--seeds 1]
+Rows: the default (``train_skill(dataset)``, no options) and the paper's NCDS with
+state-independent ε (``--models`` adds the constant ε of ``--model ncds``). Raw numbers:
+docs/benchmarks/accuracy.json. Run alone: python benchmarks/bench_accuracy.py [--seeds 1]
 """
 
 import argparse
 import json
 
 import numpy as np
+import torch
 from _common import DOCS, table, write_report
 
 from ncds_drake.data import load_lasa
-from ncds_drake.evaluation.evaluate import accuracy, extent
-from ncds_drake.evaluation.metrics import enlarge, grid_points
+from ncds_drake.evaluation.audit import AuditConfig, audit_skill
+from ncds_drake.evaluation.evaluate import EvalConfig, accuracy, extent, grid_curves
+from ncds_drake.evaluation.metrics import DemoRegion, enlarge, time_inside
+from ncds_drake.experiments.timing import per_call_ms
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
 
 SHAPES = ["Angle", "Sine", "Sharpc", "Line", "Multi_Models_1"]
+UNSEEN = ["GShape", "Snake"]      # never looked at while choosing the defaults
+MODELS = {"default (metric)": None,
+          "NCDS, state-independent ε": {"model": "ncds", "regulariser": "state-independent"},
+          "NCDS (`--model ncds`, constant ε)": {"model": "ncds"}}
+DEFAULT_MODELS = ["default (metric)", "NCDS, state-independent ε"]
 
 
-def run_one(shape: str, anchor: str, seed: int) -> dict:
+def run_one(shape: str, name: str, seed: int) -> dict:
     ds = load_lasa(shape)
-    skill = train_skill(ds, FieldConfig(dim=2, anchor=anchor), TrainConfig(seed=seed, progress=False))
-    acc = accuracy(skill)
-    starts = grid_points(*enlarge(*ds.bounds(), 0.5), 100)
-    end = np.linalg.norm(skill.rollout(starts, 2000, dt=0.05)[:, -1] - skill.target, axis=1)
-    return {"shape": shape, "anchor": anchor, "seed": seed, "seconds": skill.metadata["training_seconds"],
-            "epochs": skill.metadata["epochs"], "paper_dtwd": acc["paper_dtwd_mean"], "dtw": acc["dtw_mean"],
-            "converged": float((end < 0.02 * extent(skill)).mean())}
+    options = MODELS[name]
+    skill = train_skill(ds, None if options is None else FieldConfig(dim=2, **options),
+                        TrainConfig(seed=seed, progress=False))
+    starts, curves = grid_curves(skill, EvalConfig())
+    inside = time_inside(curves, DemoRegion.from_demos(ds.positions, 0.05 * extent(skill)))
+    long = skill.rollout(starts, int(np.ceil(2 * ds.duration() / ds.dt)))
+    lo, hi = enlarge(*ds.bounds(), 2.0)
+    audits = [audit_skill(skill, AuditConfig(enlarge=e, grid=50, samples=2000)) for e in (0.5, 2.0)]
+    return {"shape": shape, "model": name, "seed": seed, "paper_dtwd": accuracy(skill)["paper_dtwd_mean"],
+            "steps_outside": float(1000 - inside.mean()),
+            "reach_fraction": float((np.linalg.norm(long[:, -1] - ds.target, axis=1) < 0.01 * extent(skill)).mean()),
+            "stay_fraction": float(np.all((long >= lo) & (long <= hi), axis=(1, 2)).mean()),
+            "violations": [a["violations"] for a in audits], "audit_points": [a["points"] for a in audits],
+            "max_eigenvalue": [a["max_eigenvalue"] for a in audits], "audit_metric": audits[0]["metric"],
+            "seconds": skill.metadata["training_seconds"], "epochs": skill.metadata["epochs"],
+            "query_ms": per_call_ms(lambda: skill.velocity(starts[0]), 1000)}
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--anchors", nargs="+", default=["target", "learned", "pinned"])
+    p.add_argument("--models", nargs="+", default=DEFAULT_MODELS, choices=list(MODELS))
     p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--shapes", nargs="+", default=SHAPES)
+    p.add_argument("--shapes", nargs="+", default=SHAPES + UNSEEN)
+    p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
+    torch.set_num_threads(a.threads)
 
     runs = []
-    for anchor in a.anchors:
-        for shape in a.shapes:
+    for name in a.models:
+        shapes = a.shapes if name == "default (metric)" else [s for s in a.shapes if s in SHAPES]
+        for shape in shapes:
             for seed in range(a.seeds):
-                r = run_one(shape, anchor, seed)
-                print(f"  {anchor:8s} {shape:15s} seed {seed}: DTWD {r['paper_dtwd']:.2f} mm, "
-                      f"{r['seconds']:.1f} s, converged {r['converged']:.0%}", flush=True)
+                r = run_one(shape, name, seed)
+                print(f"  {name:28s} {shape:15s} seed {seed}: DTWD {r['paper_dtwd']:.2f} mm, outside "
+                      f"{r['steps_outside']:.0f}, {r['seconds']:.0f} s, violations {r['violations']}", flush=True)
                 runs.append(r)
-    (DOCS / "accuracy.json").parent.mkdir(parents=True, exist_ok=True)
     (DOCS / "accuracy.json").write_text(json.dumps(runs, indent=2))
 
     rows = []
-    for anchor in a.anchors:
-        mine = [r for r in runs if r["anchor"] == anchor]
-        per_shape = {s: np.mean([r["paper_dtwd"] for r in mine if r["shape"] == s]) for s in a.shapes}
-        mean = np.mean([r["paper_dtwd"] for r in mine])
-        std = np.std([r["paper_dtwd"] for r in mine])
-        worst_time = max(r["seconds"] for r in mine)
-        rows.append([anchor, *[f"{per_shape[s]:.2f}" for s in a.shapes], f"**{mean:.2f} ± {std:.2f}**",
-                     f"{np.mean([r['dtw'] for r in mine]):.0f}", f"{worst_time:.0f} s",
-                     f"{np.mean([r['converged'] for r in mine]):.0%}"])
-    rows.append(["paper NCDS", "", "", "", "", "", "1.37 ± 0.40", "", "", ""])
-    rows.append(["paper Euclideanizing flow", "", "", "", "", "", "0.72 ± 0.12", "", "", ""])
-    body = table(["anchor", *a.shapes, "mean 'DTWD' [mm]", "DTW [mm]", "slowest training", "converged"], rows)
-    best = min(rows[:-2], key=lambda r: float(r[-4].strip("*").split(" ")[0]))
-    body += (f"\n\n{a.seeds} seed(s) per shape. Target ≤ 1.37 mm: best anchor `{best[0]}` gives "
-             f"{best[-4].strip('*')} mm. Training-time target ≤ 60 s per shape.\n"
-             "'DTWD' is the paper's metric: mean nearest-point distance both ways (a Chamfer distance, "
-             "not dynamic time warping); DTW is the real dynamic-time-warping sum, for reference.")
-    write_report("accuracy", "NCDS accuracy on LASA-2D", body)
+    for name in a.models:
+        mine = [r for r in runs if r["model"] == name]
+        for group, shapes in (("five", SHAPES), ("unseen", UNSEEN)):
+            got = [r for r in mine if r["shape"] in shapes]
+            if not got:
+                continue
+            cell = {s: [r for r in got if r["shape"] == s] for s in shapes}
+            dtwd = [f"{np.mean([r['paper_dtwd'] for r in cell[s]]):.2f} / {np.mean([r['steps_outside'] for r in cell[s]]):.0f}"
+                    if cell[s] else "–" for s in shapes]
+            rows.append([name + ("" if group == "five" else " (unseen shapes)"),
+                         *(dtwd + [""] * (len(SHAPES) - len(dtwd))),
+                         f"**{np.mean([r['paper_dtwd'] for r in got]):.2f}**",
+                         f"{sum(sum(r['violations']) for r in got)} of {sum(sum(r['audit_points']) for r in got)}",
+                         f"{np.mean([r['reach_fraction'] for r in got]):.0%} / {np.mean([r['stay_fraction'] for r in got]):.0%}",
+                         f"{max(r['seconds'] for r in got):.0f} s", f"{np.mean([r['query_ms'] for r in got]):.3f} ms"])
+    rows.append(["paper NCDS (its protocol)", "135", "176", "209", "255", "105", "1.37", "", "", "", ""])
+    header = ["model", *[f"{s}: DTWD mm / steps outside" for s in SHAPES], "mean DTWD [mm]",
+              "audit violations (50% + 200% boxes)", "reach target in 2T / stay in box", "slowest training",
+              "one query"]
+    body = table(header, rows)
+    body += (f"\n\n{a.seeds} seed(s). Unseen shapes (columns in order): {', '.join(UNSEEN)}. 'steps outside': of 1000 "
+             "RK4 steps of 100 grid curves over the demo box grown by 50%, those outside the demonstration region "
+             "(lower is better; the paper's figures are in its last row, per shape). The audit is in each model's "
+             "own metric (J_ψᵀJ_ψ for the default, the identity for NCDS). NCDS runs with its default `target` "
+             "anchor; with the paper's learned anchor see docs/results/certified (Angle 5.8 mm, 354 steps outside). "
+             "'DTWD' is the paper's metric: mean "
+             "nearest-point distance both ways (a Chamfer distance, not dynamic time warping).")
+    write_report("accuracy", "The default skill against the paper's NCDS on LASA-2D", body)
 
 
 if __name__ == "__main__":

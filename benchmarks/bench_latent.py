@@ -21,7 +21,7 @@ def main():
     p.add_argument("--repeats", type=int, default=300)
     a = p.parse_args()
     results = [time_task(Task(spec, "timing", latent_dim=d), a.repeats) for d, spec in CASES]
-    write_report("latent", "Latent NCDS: time of one velocity query", timing_table(results))
+    write_report("latent", "Latent NCDS: time of one velocity query", timing_table(results), results)
 
 
 if __name__ == "__main__":

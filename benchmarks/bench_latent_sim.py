@@ -29,7 +29,7 @@ def main():
     p.add_argument("--rate", type=float, help="latent field rate [Hz] (default: the scenario's latent_field_rate)")
     a = p.parse_args()
     torch.set_num_threads(1)
-    rows = []
+    rows, raw = [], []
     for name, file in (("full_pose", "pose.skill"), ("joint_space", "panda_v.skill")):
         skill = load_skill(SKILLS / file)
         start = time.perf_counter()
@@ -46,6 +46,8 @@ def main():
                 error = f"{r['final_tcp_error_mm']:.2f} mm (joints {r['final_joint_error_rad']:.4f} rad)"
                 ok = r["final_tcp_error_mm"] <= 5.0
             rtf = r["real_time_factor"]
+            raw.append({"scenario": name, "field_hz": rate, "start_demo": demo, "compile_s": compile_s,
+                        **{k: v for k, v in r.items() if isinstance(v, (int, float, str, bool))}})
             rows.append([name, f"{rate:g}", demo, error, "met" if ok else ("" if ok is None else "MISSED"),
                          f"{r['path_paper_dtwd_mm']:.1f}", f"{rtf:.2f}", "met" if rtf >= 1.0 else "MISSED",
                          f"{compile_s:.0f}"])
@@ -53,7 +55,7 @@ def main():
                    "real-time factor", "≥ 1.0", "compile [s]"], rows)
             + f"\n\n{a.duration:g} s simulated per run; plant 1 kHz, latent field at the rate shown (zero-order hold), "
               "one torch thread, no Meshcat.")
-    write_report("latent_sim", "Latent skills on the Panda: full_pose and joint_space", body)
+    write_report("latent_sim", "Latent skills on the Panda: full_pose and joint_space", body, raw)
 
 
 if __name__ == "__main__":

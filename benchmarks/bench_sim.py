@@ -1,10 +1,10 @@
 """The Drake scenarios against the issue's targets, with the bundled Angle skill
-(models/skills/angle.skill, `pinned` anchor):
+(models/skills/angle.skill, the default certified model):
 
-- draw_lasa: final TCP error ≤ 5 mm from the mapped target; path within the paper's
-  metric ≤ 5 mm of the mapped demonstration;
-- push_recovery: a 20 N push for 0.2 s; the hand ends within 5 mm of the unperturbed
-  run's end, and the distance between the two runs shrinks over time;
+- draw_lasa: final TCP error ≤ 1 mm from the mapped target; path within the paper's
+  metric ≤ 3 mm of the mapped demonstration;
+- push_recovery: a 20 N push for 0.2 s; the hand ends within 1 mm of the target, and the
+  distance to the unperturbed run shrinks over time;
 - obstacle: minimum clearance > 0 over 25 starts on a grid around the demos, all reach
   the target (within 5 mm);
 - real-time factor ≥ 1.0 for 10 s of draw_lasa (plant 1 kHz, field 200 Hz), without and
@@ -41,9 +41,9 @@ def main():
     rows = []
 
     draw = simulate("draw_lasa", skill)
-    rows += [["draw_lasa: final error", f"{draw['final_error_mm']:.2f} mm", "≤ 5 mm", verdict(draw["final_error_mm"] <= 5)],
-             ["draw_lasa: path vs mapped demo (paper 'DTWD')", f"{draw['path_paper_dtwd_mm']:.2f} mm", "≤ 5 mm",
-              verdict(draw["path_paper_dtwd_mm"] <= 5)],
+    rows += [["draw_lasa: final error", f"{draw['final_error_mm']:.2f} mm", "≤ 1 mm", verdict(draw["final_error_mm"] <= 1)],
+             ["draw_lasa: path vs mapped demo (paper 'DTWD')", f"{draw['path_paper_dtwd_mm']:.2f} mm", "≤ 3 mm",
+              verdict(draw["path_paper_dtwd_mm"] <= 3)],
              ["draw_lasa: real-time factor, no Meshcat (10 s)", f"{draw['real_time_factor']:.2f}", "≥ 1.0",
               verdict(draw["real_time_factor"] >= 1)]]
 
@@ -61,7 +61,9 @@ def main():
     after = t >= pushed_scn.push.start + pushed_scn.push.duration
     peak = int(np.argmax(np.where(after, gap, -1)))
     shrinking = bool(np.all(np.diff(gap[peak:]) <= 1e-6))
-    rows += [["push_recovery: largest gap to the unpushed run", f"{1e3 * gap[peak]:.1f} mm at t = {t[peak]:.2f} s", "", ""],
+    rows += [["push_recovery: final error", f"{pushed['final_error_mm']:.2f} mm", "≤ 1 mm",
+              verdict(pushed["final_error_mm"] <= 1)],
+             ["push_recovery: largest gap to the unpushed run", f"{1e3 * gap[peak]:.1f} mm at t = {t[peak]:.2f} s", "", ""],
              ["push_recovery: gap at the end", f"{1e3 * gap[-1]:.2f} mm", "≤ 5 mm", verdict(1e3 * gap[-1] <= 5)],
              ["push_recovery: gap shrinks monotonically after its peak", "yes" if shrinking else
               f"no (grows by up to {1e3 * max(0.0, np.max(np.diff(gap[peak:]))):.3f} mm per 10 ms)", "shrinks",
@@ -91,10 +93,17 @@ def main():
               f"{n} of {n}", verdict(all(e <= 5 for e in errors))],
              ["obstacle: worst final error", f"{max(errors):.2f} mm", "", ""]]
     body = table(["measurement", "value", "target", ""], rows)
-    body += (f"\n\nSkill: `{os.path.relpath(a.skill)}` ({skill.metadata.get('dataset')}, anchor `{skill.config.anchor}`), mapped "
+    body += (f"\n\nSkill: `{os.path.relpath(a.skill)}` ({skill.metadata.get('dataset')}, model `{skill.config.model}`), mapped "
              f"{draw['scale_m_per_unit'] * 1e3:.2f} mm per LASA mm onto the table. Clearance is the TCP's "
              "horizontal distance to the cylinder's surface; the modulation keeps a 25 mm margin for the finger pads.")
-    write_report("simulation", "Drake scenarios on the simulated Panda", body)
+    keys = ("final_error_mm", "path_paper_dtwd_mm", "real_time_factor", "wall_seconds")
+    raw = {"skill": os.path.relpath(a.skill), "draw_lasa": {k: draw[k] for k in keys},
+           "draw_lasa_meshcat": {k: shown[k] for k in keys},
+           "push_recovery": {**{k: pushed[k] for k in keys}, "gap_mm": (1e3 * gap).tolist(), "times": t.tolist(),
+                             "gap_shrinks_after_peak": shrinking},
+           "obstacle": {"starts": len(clearances) + refused, "refused": refused, "min_clearance_m": clearances,
+                        "final_error_mm": errors}}
+    write_report("simulation", "Drake scenarios on the simulated Panda", body, raw)
 
 
 if __name__ == "__main__":

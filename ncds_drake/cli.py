@@ -40,20 +40,24 @@ def write_json(data: dict, path) -> None:
 
 def cmd_train(a) -> int:
     from ncds_drake.data import load_dataset
-    from ncds_drake.fields.config import FieldConfig
+    from ncds_drake.fields.config import FieldConfig, default_config
     from ncds_drake.training.loop import TrainConfig
     from ncds_drake.training.plain import train_skill
 
     dataset = load_dataset(a.data, drop_first=a.drop_first)
     if a.latent_dim and not 1 <= a.latent_dim < dataset.dim:
         raise NCDSError(f"--latent-dim must satisfy 1 <= d < D = {dataset.dim} for {a.data}, got {a.latent_dim}")
-    mcfg = FieldConfig(dim=a.latent_dim or dataset.dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
-                      regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
-                      epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
-                      anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
+    options = dict(hidden=a.hidden, activation=a.activation, regulariser=a.reg, beta=a.beta,
+                   spread_cap=a.spread_cap, epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
+                   anchor=a.anchor, integrator=a.integrator, nodes=a.nodes,
+                   **({} if a.epsilon is None else {"epsilon": a.epsilon}))
+    if a.latent_dim:   # the latent field's rate is set from the encoded demonstrations
+        mcfg = FieldConfig(dim=a.latent_dim, **options) if "epsilon" in options or a.model != "metric" else None
+    else:
+        mcfg = default_config(dataset, **options)
     tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=a.patience,
                        max_time=a.max_time, device=a.device, scale=not a.no_scale, subsample=a.subsample,
-                       progress=not a.quiet)
+                       progress=not a.quiet, funnel=a.funnel, funnel_rate=a.funnel_rate)
     if a.latent_dim:
         from ncds_drake.training.latent import train_latent_skill
         vcfg = TrainConfig(epochs=a.vae_epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, patience=200,
@@ -67,8 +71,9 @@ def cmd_train(a) -> int:
     m = skill.metadata
     if a.latent_dim:
         print(f"trained {m['dataset']} (D={skill.dim}) through a {a.latent_dim}-D latent space in "
-              f"{m['training_seconds']:.1f} s (VAE {m['vae_seconds']:.1f} s, {m['vae_epochs']} epochs; latent NCDS "
-              f"{m['latent_training_seconds']:.1f} s); manifold tolerance r0 = {skill.manifold_tolerance:.3g} -> {path}")
+              f"{m['training_seconds']:.1f} s (VAE {m['vae_seconds']:.1f} s, {m['vae_epochs']} epochs; latent field "
+              f"({skill.latent.config.model}) {m['latent_training_seconds']:.1f} s); manifold tolerance "
+              f"r0 = {skill.manifold_tolerance:.3g} -> {path}")
         return 0
     print(f"trained {m['dataset']} (D={skill.dim}) in {m['training_seconds']:.1f} s, {m['epochs']} epochs, "
           f"final loss {m['final_loss']:.3e} -> {path}")
@@ -153,12 +158,37 @@ def cmd_certify(a) -> int:
 def _certify(a, skill) -> int:
     from ncds_drake.evaluation.audit import AuditConfig, audit_skill
 
+    cfg = AuditConfig(enlarge=a.enlarge, grid=a.grid, samples=a.samples, seed=a.seed)
     if skill.is_latent:
-        print(f"{a.skill}: a latent skill; auditing its latent field ż = f(z) (d={skill.latent_dim}). "
-              "The decoded field contracts in the pullback of this metric by the chart Φ.")
-        skill = skill.latent
-    report = audit_skill(skill, AuditConfig(enlarge=a.enlarge, grid=a.grid, samples=a.samples, seed=a.seed))
-    print(f"{a.skill}: {report['verdict']}")
+        return _certify_latent(a, skill, cfg)
+    report = audit_skill(skill, cfg)
+    _print_audit(a, report)
+    if a.json:
+        write_json(report, a.json)
+    return 3 if (a.strict and report["violations"]) else 0
+
+
+def _certify_latent(a, skill, cfg) -> int:
+    from ncds_drake.evaluation.latent_audit import audit_latent_skill
+
+    if skill.kind == "modulated":
+        print(f"{a.skill}: a modulated skill; auditing its latent skill without the obstacles "
+              "(the modulation G_O is not a contraction and is not audited)")
+        skill = skill.skill
+    report = audit_latent_skill(skill, cfg)
+    print(f"{a.skill}: a latent skill (D={skill.dim}, d={skill.latent_dim})")
+    print(f"  latent field ż = f(z): {report['latent']['verdict']}")
+    _print_audit(a, report["latent"], header=False)
+    print(f"  decoded field: {report['verdict']}")
+    if a.json:
+        write_json(report, a.json)
+    failed = report["latent"]["violations"] or report["chart"]["violations"] or report["chart"]["non_finite"]
+    return 3 if (a.strict and failed) else 0
+
+
+def _print_audit(a, report: dict, header: bool = True) -> None:
+    if header:
+        print(f"{a.skill}: {report['verdict']}")
     for name in ("demo_region", "beyond"):
         r = report.get(name)
         if r and r["points"]:
@@ -172,11 +202,11 @@ def _certify(a, skill) -> int:
               f"({q['max_relative_error']:.1e} relative)")
     if report["skill"]["certified"]:
         print(f"  certified in the metric {report['metric']}: {report['skill']['designed_bound']}")
+        if "euclidean_constant" in report:
+            print(f"  Euclidean: curves that stay in the audited box are within κ e^(−μt) of their initial distance, "
+                  f"κ = max‖J_ψ‖ · max‖J_ψ⁻¹‖ = {report['euclidean_constant']:.3g} over the audit points (sampled)")
     else:
         print(f"  by construction: {report['skill']['designed_bound']}")
-    if a.json:
-        write_json(report, a.json)
-    return 3 if (a.strict and report["violations"]) else 0
 
 
 def cmd_plot(a) -> int:
@@ -219,7 +249,8 @@ def _plot(a, skill, out) -> int:
 def _configs(a, dim: int):
     from ncds_drake.fields.config import FieldConfig
     from ncds_drake.training.loop import TrainConfig
-    mcfg = FieldConfig(dim=dim, hidden=a.hidden, activation=a.activation, epsilon=a.epsilon,
+    mcfg = FieldConfig(dim=dim, hidden=a.hidden, activation=a.activation,
+                      epsilon=_default(FieldConfig, "epsilon") if a.epsilon is None else a.epsilon,
                       regulariser=a.reg, beta=a.beta, spread_cap=a.spread_cap,
                       epsilon_floor=a.epsilon_floor, jacobian=a.jacobian, model=a.model,
                       anchor=a.anchor, integrator=a.integrator, nodes=a.nodes)
@@ -364,12 +395,13 @@ def _add_model_arguments(t, N, T) -> None:
     t.add_argument("--hidden", type=_hidden, default=_default(N, "hidden"),
                    help="hidden layer widths, comma-separated (default %(default)s)")
     t.add_argument("--activation", default=_default(N, "activation"), choices=sorted(ACTIVATIONS))
-    t.add_argument("--epsilon", type=float, default=_default(N, "epsilon"),
-                   help="constant ε in Ĵ = −(JᵀJ + εI); for potential/metric the certified rate μ "
-                        "(default %(default)s)")
+    t.add_argument("--epsilon", type=float, default=None,
+                   help=f"constant ε in Ĵ = −(JᵀJ + εI) (default {_default(N, 'epsilon')}); for potential/metric "
+                        "the certified rate μ in 1/s (default 4 / mean demonstration duration)")
     t.add_argument("--model", default=_default(N, "model"), choices=MODELS,
-                   help="ncds (default); the certified potential / metric; or the ablation baselines "
-                        "mlp / node (Neural ODE)")
+                   help="the model: metric (certified, the default of `train`), ncds (the paper's; does not "
+                        "contract in D >= 2, the default of `train-conditional`), potential (certified), or "
+                        "the ablation baselines mlp / node (Neural ODE)")
     t.add_argument("--reg", default=_default(N, "regulariser"), choices=REGULARISERS,
                    help="regularisation of ε (default %(default)s)")
     t.add_argument("--beta", type=float, default=_default(N, "beta"), help="weight β of the spread loss")
@@ -385,13 +417,14 @@ def _add_model_arguments(t, N, T) -> None:
                    help="'quadrature' (Gauss–Legendre, default) or a torchdiffeq method (dopri5, rk4, ...)")
     t.add_argument("--nodes", type=int, default=_default(N, "nodes"), help="quadrature nodes K (default %(default)s)")
     t.add_argument("--epochs", type=int, default=_default(T, "epochs"))
-    t.add_argument("--batch-size", type=int, default=_default(T, "batch_size"))
+    t.add_argument("--batch-size", type=int, default=_default(T, "batch_size"),
+                   help="minibatch size (default 128; 256 for metric)")
     t.add_argument("--lr", type=float, default=_default(T, "lr"))
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--patience", type=int, default=_default(T, "patience"), help="early-stopping patience in epochs")
     t.add_argument("--max-time", type=float, default=0.0, help="wall-clock budget in seconds (0: none)")
     t.add_argument("--subsample", type=int, default=_default(T, "subsample"),
-                   help="train on every k-th sample (default %(default)s)")
+                   help="train on every k-th sample (default 4; 8 for metric, which adds a funnel twin of each)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -413,11 +446,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rate k of the return to the decoder's manifold, 1/s (default 10 / demo duration)")
     t.add_argument("--out", required=True, help="skill file to write (only written if training succeeds)")
     _add_model_arguments(t, N, T)
+    t.add_argument("--funnel", type=float, default=None,
+                   help="σ of the funnel samples beside the demos, model units (default 0.05 for metric, 0 otherwise)")
+    t.add_argument("--funnel-rate", type=float, default=_default(T, "funnel_rate"),
+                   help="their pull-back rate, per mean demonstration duration (default %(default)s)")
     t.add_argument("--drop-first", type=int, default=10, help="samples dropped at each demo's start")
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--no-scale", action="store_true", help="train in the dataset's units, unscaled")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.set_defaults(func=cmd_train)
+    t.set_defaults(func=cmd_train, model="metric")
 
     tc = sub.add_parser("train-conditional", help="learn one conditional skill for several tasks (CNCDS)")
     tc.add_argument("--data", required=True, help="lasa-cond:shape, lasa-cond:target, lasa-cond:shape-target, "

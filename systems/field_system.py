@@ -27,5 +27,4 @@ class VelocityFieldSystem(SkillSystem):
         self.declare_updates()
 
     def query(self, context, x: torch.Tensor) -> dict:
-        with torch.no_grad():
-            return {self._velocity: self.skill.field_at(None, 1)(x)[0].double().numpy()}
+        return {self._velocity: self.skill.velocity(x[0].double().numpy())}

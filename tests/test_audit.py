@@ -1,6 +1,7 @@
 """The audit must find expansion in the realized field where it exists."""
 
 import numpy as np
+import pytest
 import torch
 
 from ncds_drake.evaluation.audit import AuditConfig, audit_field, audit_skill
@@ -48,8 +49,28 @@ def test_audit_finds_expansion_of_an_untrained_ncds():
 
 
 def test_audit_of_a_trained_skill(line_skill):
+    """The report's figures are the skill's own: λmax(sym ∂f/∂x) of ``Skill.jacobian`` at the
+    listed points, the worst first, and the region split counts every point once."""
     report = audit_skill(line_skill, FAST)
     assert report["points"] == 21 * 21 + 300
     assert report["demo_region"]["points"] + report["beyond"]["points"] == report["points"]
     assert report["quadrature"]["max_relative_error"] < 1e-3
-    assert "by construction" in report["skill"]["designed_bound"]
+    worst = report["worst"]
+    x = np.array([w["x"] for w in worst])
+    J = line_skill.to(torch.float64).jacobian(x)
+    lam = np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1)))[:, -1]
+    np.testing.assert_allclose(lam, [w["eigenvalue"] for w in worst], rtol=1e-6, atol=1e-9)
+    assert lam[0] == pytest.approx(report["max_eigenvalue"]) and np.all(np.diff(lam) <= 1e-12)
+    assert (report["violations"] > 0) == (report["max_eigenvalue"] >= 0) == report["verdict"].startswith("NOT")
+
+
+def test_audit_of_an_expanding_skill_reports_it(line_skill):
+    """The Line skill with its Jacobian network's weights tripled expands somewhere in 2-D:
+    the audit must say so (the designed Ĵ stays negative definite)."""
+    skill = line_skill.to(torch.float64)
+    with torch.no_grad():
+        for p in skill.model.jacobian_net.parameters():
+            p.mul_(3.0)
+    report = audit_skill(skill, FAST)
+    assert report["violations"] > 0 and report["max_eigenvalue"] > 0
+    assert report["verdict"].startswith("NOT CONTRACTING") and not report["skill"]["certified"]

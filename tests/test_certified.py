@@ -19,10 +19,10 @@ from ncds_drake.training.plain import train_skill
 MU = 0.05
 
 
-def _random_model(kind, dim, seed, gain):
+def _random_model(kind, dim, seed, gain, chart="coupling"):
     """A certified model with random parameters, scaled by ``gain`` to reach large curvatures."""
     torch.manual_seed(seed)
-    cfg = FieldConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind)
+    cfg = FieldConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind, chart=chart, chart_layers=4, chart_width=16)
     model = (PotentialField if kind == "potential" else MetricField)(cfg, torch.randn(dim) * 0.3).double()
     with torch.no_grad():
         for p in model.parameters():
@@ -46,10 +46,13 @@ def test_potential_jacobian_is_bounded_by_minus_mu(seed, dim, gain):
         assert model(model.target.unsqueeze(0)).abs().max() < 1e-12  # f(x*) = 0
 
 
+@pytest.mark.parametrize("chart", ["coupling", "spline"])
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 10_000), dim=st.integers(2, 4), gain=st.floats(0.0, 0.15))
-def test_metric_generalized_jacobian_is_bounded_by_minus_mu(seed, dim, gain):
-    model = _random_model("metric", dim, seed, gain)
+@given(seed=st.integers(0, 10_000), dim=st.integers(1, 4), gain=st.floats(0.0, 0.15))
+def test_metric_generalized_jacobian_is_bounded_by_minus_mu(chart, seed, dim, gain):
+    if chart == "spline" and dim == 1:
+        return                                       # zuko's spline flow needs D >= 2 here
+    model = _random_model("metric", dim, seed, gain, chart)
     x = torch.randn(32, dim, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     F = metric_jacobians(model)(x).detach()
     A = model.rate_matrix().detach()
@@ -60,6 +63,26 @@ def test_metric_generalized_jacobian_is_bounded_by_minus_mu(seed, dim, gain):
     assert torch.all(_max_sym_eig(F) <= -MU + tol)
     with torch.no_grad():
         assert model(model.target.unsqueeze(0)).abs().max() < 1e-9
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3, 4])
+def test_coupling_chart_jacobian_and_numpy_path_are_the_autograd_ones(dim):
+    """J_ψ carried through the couplings equals autograd's, and the numpy query path computes
+    the same ψ, J_ψ and f as torch (float64), so ``Skill.velocity`` is the audited field."""
+    model = _random_model("metric", dim, 3, 0.3)
+    x = torch.randn(40, dim, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 2
+    y, J = (v.detach() for v in model.flow.with_jacobian(x))
+    tol = 1e-11 * float(J.abs().max())                  # float64 round-off, relative to J's size
+    np.testing.assert_allclose(J, jacobian_of(model.flow, x), rtol=1e-9, atol=tol)
+    np.testing.assert_allclose(y, model.flow(x).detach(), rtol=1e-12, atol=1e-12)
+    yn, Jn = model.flow.numpy_chart()(x.numpy())
+    np.testing.assert_allclose(yn, y, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(Jn, J, rtol=1e-9, atol=tol)
+    with torch.no_grad():
+        f = model(x)
+    np.testing.assert_allclose(model.numpy_field()(x.numpy()), f, rtol=1e-7, atol=1e-9 * float(f.abs().max()))
+    s = torch.linalg.slogdet(J.detach())
+    assert torch.all(s.sign > 0)                       # orientation-preserving everywhere: det J_ψ = exp Σ s
 
 
 def test_audit_flags_an_expanding_field_and_passes_a_certified_one():

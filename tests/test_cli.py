@@ -124,3 +124,17 @@ def test_simulate_vision_grasp(tmp_path, capsys):
     r = json.loads((tmp_path / "v.json").read_text())
     assert r["position"] == 1 and r["predicted_at_start"] == 1
     assert "image → task 1" in capsys.readouterr().out
+
+
+def test_certify_strict_exits_3_on_a_violation_and_0_on_a_clean_audit(line_skill, tmp_path, capsys):
+    """``certify --strict`` is the CI gate: exit 3 when the realized field expands somewhere."""
+    import torch
+
+    expanding = line_skill.to(torch.float64)
+    with torch.no_grad():
+        for p in expanding.model.jacobian_net.parameters():
+            p.mul_(3.0)
+    path = expanding.save(tmp_path / "expanding.skill")
+    assert main(["certify", str(path), "--grid", "15", "--samples", "100"]) == 0          # reported, not failed
+    assert "NOT CONTRACTING" in capsys.readouterr().out
+    assert main(["certify", str(path), "--grid", "15", "--samples", "100", "--strict"]) == 3

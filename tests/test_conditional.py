@@ -55,12 +55,14 @@ def test_designed_jacobian_negative_definite_for_every_condition(kind, regularis
     model = _model(kind, regulariser, jacobian)
     rng = np.random.default_rng(0)
     x = torch.as_tensor(rng.normal(size=(64, 2)) * 2, dtype=torch.float32)
+    condition = _raw(kind, 64, rng)
     with torch.no_grad():
-        J = model.jacobian_hat(x, condition=_raw(kind, 64, rng))
-        embedding = model.encoder(_raw(kind, 64, rng)).embedding
-        eps_min = float(model.field.epsilon(torch.cat([x, embedding], -1)).min())
-    sym = 0.5 * (J + J.transpose(1, 2))
-    assert float(torch.linalg.eigvalsh(sym).max()) <= -eps_min + 1e-5
+        J = model.jacobian_hat(x, condition=condition)
+        embedding = model.encoder(condition).embedding
+        eps = model.field.epsilon(torch.cat([x, embedding], -1)).expand(64, -1)
+    # At each point λmax(sym Ĵ) ≤ −min ε there (asymmetric: the skew part adds nothing to sym).
+    lam = torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2)))[:, -1]
+    assert torch.all(lam <= -eps.min(dim=1).values + 1e-5)
 
 
 @pytest.mark.parametrize("anchor", ["target", "pinned"])

@@ -24,7 +24,11 @@ def test_quick_run_writes_its_report(name, tmp_path):
         if r["variant"] == "timing":
             assert r["eager_ms"] > 0
         else:     # the audit of the realized field (of the latent field for a latent skill)
-            assert 0.0 <= r["latent_violation_fraction" if r["latent_dim"] else "realized_violation_fraction"] <= 1.0
+            fraction = r["latent_violation_fraction" if r["latent_dim"] else "realized_violation_fraction"]
+            largest = r["latent_audit_max_eigenvalue" if r["latent_dim"] else "audit_max_eigenvalue"]
+            assert (fraction == 0.0) == (largest < 0.0)       # no violation exactly when λmax < 0
+            if r["model"].get("model") in ("metric", "potential"):   # certified by construction
+                assert fraction == 0.0
 
 
 def test_local_pool_runs_tasks_in_processes():

@@ -1,5 +1,7 @@
 """Latent NCDS: the injective flow, the decoded dynamics, the transition, files, Drake."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -7,9 +9,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from ncds_drake.cli import main
 from ncds_drake.data import load_dataset
 from ncds_drake.errors import NCDSError
-from ncds_drake.evaluation.audit import AuditConfig, audit_skill
+from ncds_drake.evaluation.audit import AuditConfig
+from ncds_drake.evaluation.latent_audit import audit_latent_skill, chart_points
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.latent.flows import InjectiveFlow
 from ncds_drake.latent.vae import LatentVAE, VAEConfig
@@ -94,14 +98,35 @@ def test_decoded_trajectories_stay_on_the_manifold(latent4d):
     assert np.linalg.norm(path[-1] - latent4d.target) < np.linalg.norm(path[0] - latent4d.target)
 
 
-def test_latent_field_contracts_in_latent_space(latent4d, latent_potential):
-    """The certified potential passes the audit of its realized Jacobian in z; NCDS's designed Ĵ is ≺ 0."""
-    report = audit_skill(latent_potential.latent, AuditConfig(grid=10, samples=100))
-    assert report["violations"] == 0 and report["max_eigenvalue"] < 0
-    z = torch.as_tensor(latent4d.latent.scaling.to_model(latent4d.latent.dataset.positions[0]), dtype=torch.float32)
+def test_certified_latent_field_and_its_gated_chart_dynamics_pass_the_audit(latent_potential):
+    """The certified potential: its realized ∂f/∂z, and the realized gated chart dynamics
+    ∂u̇/∂u, have no non-negative eigenvalue at any sampled point; the ambient audit of the
+    decoded field is reported separately, in the Euclidean metric, and its figures are
+    the decoded field's own Jacobian."""
+    cfg = AuditConfig(grid=10, samples=100)
+    report = audit_latent_skill(latent_potential, cfg)
+    assert report["latent"]["violations"] == 0 and report["latent"]["max_eigenvalue"] < 0
+    assert report["chart"]["violations"] == 0 and report["chart"]["max_eigenvalue"] < 0
+    assert report["verdict"].startswith("the gated chart dynamics contract")
+    s64 = latent_potential.to(torch.float64)
     with torch.no_grad():
-        J = latent4d.latent.model.jacobian_hat(z).double()
-    assert torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2))).max() < 0
+        x = s64.vae.chart(torch.as_tensor(chart_points(s64, cfg))).numpy()
+    J = s64.jacobian(x)
+    lam = np.linalg.eigvalsh(0.5 * (J + J.transpose(0, 2, 1)))[:, -1]
+    assert report["ambient"]["violations"] == int((lam >= 0).sum())
+    assert report["ambient"]["max_eigenvalue"] == pytest.approx(lam.max())
+
+
+def test_latent_audit_says_when_the_chart_dynamics_expand(latent4d):
+    """A latent NCDS whose Jacobian network is scaled up expands in z: the verdict claims
+    no contraction of the decoded field, and ``certify --strict`` would fail."""
+    skill = latent4d.to(torch.float64)
+    with torch.no_grad():
+        for p in skill.latent.model.jacobian_net.parameters():
+            p.mul_(4.0)
+    report = audit_latent_skill(skill, AuditConfig(grid=10, samples=200))
+    assert report["chart"]["violations"] > 0
+    assert "NOT CONTRACTING" in report["verdict"] and "no contraction of the decoded field" in report["verdict"]
 
 
 def test_transition_from_off_the_manifold_is_reported_and_decays(latent4d):
@@ -169,3 +194,14 @@ def test_compiled_query_matches_the_eager_one(latent4d):
         assert np.allclose(np.stack([latent4d.velocity(row) for row in x]), eager, rtol=1e-3, atol=1e-6)
     finally:
         latent4d._compiled = None
+
+
+def test_certify_of_a_latent_skill_reports_latent_chart_and_ambient_audits(latent_potential, tmp_path, capsys):
+    path = latent_potential.save(tmp_path / "latent.skill")
+    assert main(["certify", str(path), "--grid", "6", "--samples", "40", "--json", str(tmp_path / "c.json"),
+                 "--strict"]) == 0
+    out = capsys.readouterr().out
+    assert "latent field ż = f(z): no violation" in out
+    assert "decoded field: the gated chart dynamics contract" in out and "Euclidean metric" in out
+    report = json.loads((tmp_path / "c.json").read_text())
+    assert set(report) >= {"latent", "chart", "ambient", "verdict"} and report["chart"]["violations"] == 0

@@ -80,7 +80,8 @@ def test_cli_trains_evaluates_and_certifies_a_latent_skill(tmp_path, capsys):
     for name in ("latent.png", "field.png", "loss.png"):
         assert (tmp_path / "plots" / name).stat().st_size > 1000
     out = capsys.readouterr().out
-    assert "latent space" in out and "decoder manifold" in out and "auditing its latent field" in out
+    assert "latent space" in out and "decoder manifold" in out and "latent field ż = f(z)" in out
+    assert "decoded field: " in out and "Euclidean metric" in out
     assert main(["train", "--data", "lasa4d", "--latent-dim", "4", "--out", str(tmp_path / "x.skill"), *small]) == 1
     assert "--latent-dim must satisfy 1 <= d < D = 4" in capsys.readouterr().err
     assert not (tmp_path / "x.skill").exists()

@@ -27,13 +27,16 @@ def test_paper_dtwd_hand_computed():
     assert paper_dtwd(a, a) == 0.0
 
 
-def test_paper_dtwd_ignores_timing_but_dtw_does_not():
+def test_paper_dtwd_ignores_timing_dtw_sums_over_the_warping_path():
     path = np.stack([np.linspace(0, 1, 11), np.zeros(11)], axis=1)
     slow = np.concatenate([path[:1].repeat(5, axis=0), path])
-    assert paper_dtwd(path, slow) == 0.0
-    assert dtw_distance(path, slow) == 0.0  # warping absorbs the wait
-    shifted = path + np.array([0.0, 0.5])
+    assert paper_dtwd(path, slow) == 0.0 and dtw_distance(path, slow) == 0.0   # a wait at the start
+    shifted, slow_shifted = path + np.array([0.0, 0.5]), slow + np.array([0.0, 0.5])
+    # Offset by 0.5: the Chamfer sum of both means stays 2 × 0.5 however long the wait; DTW sums one 0.5 per
+    # matched pair, so the 5 waiting samples add 5 × 0.5.
+    assert paper_dtwd(path, shifted) == pytest.approx(1.0) == paper_dtwd(path, slow_shifted)
     assert dtw_distance(path, shifted) == pytest.approx(11 * 0.5)
+    assert dtw_distance(path, slow_shifted) == pytest.approx(16 * 0.5)
 
 
 def test_dtw_hand_computed():

@@ -5,6 +5,7 @@ import json
 import re
 import shutil
 import subprocess
+import time
 
 import matplotlib
 
@@ -39,12 +40,14 @@ def test_replay_html_holds_the_recording(line_skill, tmp_path):
 
 def test_simulate_command(line_skill_file, tmp_path, capsys):
     out = tmp_path / "sim.json"
+    start = time.perf_counter()
     assert main(["simulate", "--skill", str(line_skill_file), "--scenario", "draw_lasa", "--duration", "0.5",
                  "--json", str(out)]) == 0
+    elapsed = time.perf_counter() - start
     r = json.loads(out.read_text())
     assert r["scenario"] == "draw_lasa" and r["duration"] == 0.5 and r["kind"] == "plain"
     path = np.array(r["tcp_path"])
-    assert path.shape == (51, 3) and r["wall_seconds"] > 0
+    assert path.shape == (51, 3) and 0 < r["wall_seconds"] <= elapsed    # the simulation's own wall time
     assert r["real_time_factor"] == pytest.approx(r["duration"] / r["wall_seconds"])
     assert abs(path[:, 2] - 0.03).max() < 0.005             # drawn at the scenario's height
     out = capsys.readouterr().out

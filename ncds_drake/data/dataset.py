@@ -64,6 +64,10 @@ class Dataset:
         """All samples as (N, D) positions and (N, D) velocities."""
         return np.concatenate(self.positions), np.concatenate(self.velocities)
 
+    def duration(self) -> float:
+        """The demonstrations' mean duration [s]."""
+        return float(np.mean([t[-1] - t[0] for t in self.times]))
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper corners of the demonstrations' bounding box."""
         x = np.concatenate(self.positions)

@@ -56,25 +56,34 @@ def audit_points(lo: np.ndarray, hi: np.ndarray, cfg: AuditConfig) -> tuple[np.n
     return np.concatenate(parts), n_grid
 
 
-def metric_jacobians(model) -> Callable[[torch.Tensor], torch.Tensor]:
-    """x ↦ F(x) = ∂(Θ f)/∂x · Θ⁻¹ for a model with a ``chart`` (ψ(x), Θ = J_ψ(x))."""
-    def chart_velocity(x):
-        return torch.bmm(model.chart(x)[1], model(x).unsqueeze(-1)).squeeze(-1)
-
+def generalized_jacobians(field: Callable, theta: Callable) -> Callable[[torch.Tensor], torch.Tensor]:
+    """x ↦ F(x) = ∂(Θ f)/∂x · Θ⁻¹, the Jacobian of f in the metric ΘᵀΘ (∂ẏ/∂y when Θ = ∂y/∂x)."""
     def jacobians(x):
-        G = jacobian_of(chart_velocity, x)
-        return torch.linalg.solve(model.chart(x)[1], G, left=False)
+        G = jacobian_of(lambda p: torch.bmm(theta(p), field(p).unsqueeze(-1)).squeeze(-1), x)
+        return torch.linalg.solve(theta(x), G, left=False)
     return jacobians
 
 
-def max_sym_eigenvalues(field: Callable[[torch.Tensor], torch.Tensor], points: np.ndarray,
-                        batch: int = 4096, jacobians: Callable | None = None) -> np.ndarray:
-    """λmax(sym ∂f/∂x) at each point, Jacobians by autograd in float64 (or ``jacobians(x)``)."""
+def metric_jacobians(model) -> Callable[[torch.Tensor], torch.Tensor]:
+    """F(x) for a model with a ``chart`` (ψ(x), Θ = J_ψ(x))."""
+    return generalized_jacobians(model, lambda x: model.chart(x)[1])
+
+
+def max_sym_eigenvalues(field: Callable[[torch.Tensor], torch.Tensor] | None, points: np.ndarray,
+                        batch: int = 4096, jacobians: Callable | None = None, strict: bool = True) -> np.ndarray:
+    """λmax(sym ∂f/∂x) at each point, Jacobians by autograd in float64 (or ``jacobians(x)``).
+
+    ``strict=False`` returns NaN where a Jacobian is not finite instead of failing.
+    """
     jacobians = jacobians or (lambda x: jacobian_of(field, x))
     out = []
     for chunk in np.array_split(points, max(1, int(np.ceil(len(points) / batch)))):
         J = jacobians(torch.as_tensor(chunk, dtype=torch.float64)).detach()
-        out.append(torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2)))[:, -1].numpy())
+        bad = ~torch.isfinite(J).flatten(1).all(dim=1)
+        if bad.any() and strict:
+            raise NCDSError("the field's Jacobian is not finite at some audit points")
+        lam = torch.linalg.eigvalsh(0.5 * (J + J.transpose(1, 2)).masked_fill(bad[:, None, None], 0.0))[:, -1]
+        out.append(lam.masked_fill(bad, float("nan")).numpy())
     return np.concatenate(out)
 
 
@@ -89,8 +98,6 @@ def audit_field(field: Callable[[torch.Tensor], torch.Tensor], lo, hi, cfg: Audi
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     points, n_grid = audit_points(lo, hi, cfg)
     lam = max_sym_eigenvalues(field, points, cfg.batch, jacobians)
-    if not np.all(np.isfinite(lam)):
-        raise NCDSError("the field's Jacobian is not finite at some audit points")
     violating = lam >= 0
     order = np.argsort(-lam)[:cfg.worst]
     report = {"points": int(len(points)), "grid_points": n_grid, "random_points": int(len(points) - n_grid),
@@ -130,6 +137,16 @@ def quadrature_error(skill: Skill, points: np.ndarray) -> dict:
             "max_relative_error": float((err / (b.norm(dim=1) * skill.scaling.scale).clamp_min(1e-12)).max())}
 
 
+def euclidean_constant(skill: Skill, points: np.ndarray) -> float:
+    """κ = max σ_max(J_ψ) · max 1/σ_min(J_ψ) over ``points``: two curves of a metric skill that
+    stay among them are within κ e^{−μt} of their initial Euclidean distance (sampled, not a bound
+    over all of R^D)."""
+    x = torch.as_tensor(skill.scaling.to_model(points), dtype=torch.float64)
+    with torch.no_grad():
+        sigma = torch.cat([torch.linalg.svdvals(skill.model.chart(c)[1]) for c in x.split(4096)])
+    return float(sigma[:, 0].max() / sigma[:, -1].min())
+
+
 def audit_skill(skill: Skill, cfg: AuditConfig | None = None) -> dict:
     """The full contraction audit of a skill (``ncds-drake certify``)."""
     cfg = cfg or AuditConfig()
@@ -143,6 +160,8 @@ def audit_skill(skill: Skill, cfg: AuditConfig | None = None) -> dict:
         jacobians, metric = (lambda x: in_chart((x - center) / scale)), "J_ψᵀJ_ψ (learned flow ψ)"
     report = audit_field(s64.field, lo, hi, cfg, inner=box, jacobians=jacobians)
     report["metric"] = metric
+    if hasattr(s64.model, "chart"):
+        report["euclidean_constant"] = euclidean_constant(s64, audit_points(lo, hi, cfg)[0])
     if skill.config.model == "ncds":  # the others have no line integral
         points, _ = audit_points(lo, hi, AuditConfig(grid=2, samples=500, seed=cfg.seed + 1))
         report["quadrature"] = quadrature_error(skill, points)

@@ -9,7 +9,7 @@ from ncds_drake.data import load_dataset
 from ncds_drake.evaluation.audit import AuditConfig, audit_skill
 from ncds_drake.evaluation.evaluate import EvalConfig, evaluate
 from ncds_drake.experiments.task import EXPERIMENT_MODEL, EXPERIMENT_TRAIN, QUICK_MODEL, QUICK_TRAIN, Task, skill_path
-from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.config import FieldConfig, default_config
 from ncds_drake.training.loop import TrainConfig
 from ncds_drake.training.plain import train_skill
 
@@ -20,7 +20,8 @@ def run_plain_task(task: Task) -> dict:
     ds = load_dataset(task.data)
     model = {**EXPERIMENT_MODEL, **task.model, **(QUICK_MODEL if task.quick else {})}
     train = {"seed": task.seed, "progress": False, **EXPERIMENT_TRAIN, **(QUICK_TRAIN if task.quick else {})}
-    skill = train_skill(ds, FieldConfig(dim=ds.dim, **model), TrainConfig(**train))
+    config = default_config(ds, **model) if model.get("model") == "metric" else FieldConfig(dim=ds.dim, **model)
+    skill = train_skill(ds, config, TrainConfig(**train))
     ev = evaluate(skill, EvalConfig(curves=16 if task.quick else 100, steps=100 if task.quick else 1000,
                                     jacobian_grid=64 if task.quick else 400))
     if task.save_to:

@@ -144,7 +144,8 @@ PAPER_ACC = {"Euclideanizing flow": (0.72, 3.23, 10.22), "Imitation flow": (0.80
              "SEDS": (1.60, 3.08, 4.85), "NCDS (paper)": (1.37, 0.98, 2.28)}
 ACC_DATA = {"LASA-2D": [f"lasa:{s}" for s in FIVE], "LASA-4D": ["lasa:Angle,Sine", "lasa:Line,Sharpc"],
             "LASA-8D": ["lasa:Angle,Sine,Line,Sharpc"]}
-ACC_MODELS = {"NCDS (state-independent)": {"regulariser": "state-independent"},
+ACC_MODELS = {"ncds-drake default (metric)": {"model": "metric"},
+              "NCDS (state-independent)": {"regulariser": "state-independent"},
               "unconstrained Jacobian": {"jacobian": "unconstrained"},
               "MLP": {"model": "mlp"}, "Neural ODE": {"model": "node"}}
 

@@ -3,8 +3,12 @@
 ``FieldConfig.model`` names the model: the paper's ``ncds`` (``ncds.py``), the certified
 ``metric`` (``contraction_metric.py``) and ``potential`` (``potential.py``), or the
 ablation baselines ``mlp`` and ``node`` (``baselines.py``). The NCDS options (regulariser,
-Jacobian form, anchor, integrator) apply to ``ncds`` only; ``dim``, ``hidden`` and
-``epsilon`` (the certified models' rate μ) to all.
+Jacobian form, anchor, integrator) apply to ``ncds`` only; the ``chart_*`` options to
+``metric`` only; ``dim``, ``hidden`` and ``epsilon`` (the certified models' rate μ) to all.
+
+A bare ``FieldConfig(dim)`` is the paper's NCDS. What a user gets without options — from
+``train_skill(dataset)`` and ``ncds-drake train`` — is :func:`default_config`: the
+certified ``metric`` model, whose contraction holds for the field the code computes.
 """
 
 from dataclasses import asdict, dataclass
@@ -17,6 +21,8 @@ from ncds_drake.fields.regularisation import REGULARISERS
 ANCHORS = ("target", "learned", "pinned")
 JACOBIANS = ("symmetric", "asymmetric", "unconstrained")
 MODELS = ("ncds", "mlp", "node", "potential", "metric")
+CHARTS = ("coupling", "spline")
+RATE = 4.0  # the default certified rate μ of ``default_config``, per mean demonstration duration
 
 
 @dataclass
@@ -39,6 +45,11 @@ class FieldConfig:
     rtol: float = 1e-7              # odeint tolerances, adaptive methods only
     atol: float = 1e-9
     condition_dim: int = 0          # C: entries of the condition embedding ϖ the networks see
+    chart: str = "coupling"         # metric: the chart ψ, "coupling" (fields/coupling.py) or "spline" (zuko)
+    chart_layers: int = 8           # coupling layers of ψ
+    chart_width: int = 64           # random features and hidden units of each coupling's conditioner
+    chart_bandwidth: float = 0.5    # length scale of the random features (model units)
+    chart_regularisation: float = 0.03  # weight λ of the chart's near-isometry penalty (contraction_metric.py)
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -72,8 +83,24 @@ class FieldConfig:
         if int(self.condition_dim) != self.condition_dim or self.condition_dim < 0:
             raise NCDSError(f"condition_dim must be an integer >= 0, got {self.condition_dim!r}")
         self.condition_dim = int(self.condition_dim)
+        if self.chart not in CHARTS:
+            raise NCDSError(f"unknown chart {self.chart!r}; expected one of {CHARTS}")
+        if self.chart_layers < 1 or self.chart_width < 1 or not self.chart_bandwidth > 0 or self.chart_regularisation < 0:
+            raise NCDSError(f"chart_layers and chart_width must be >= 1, chart_bandwidth > 0 and chart_regularisation "
+                            f">= 0, got {self.chart_layers}, {self.chart_width}, {self.chart_bandwidth}, "
+                            f"{self.chart_regularisation}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
         return d
+
+
+def default_config(dataset, **overrides) -> FieldConfig:
+    """The product default for ``dataset``: the certified ``metric`` model with rate
+    μ = RATE / T, T the demonstrations' mean duration, so every shape gets the same number
+    of e-folds per demonstration whatever its speed (``overrides`` replace any field)."""
+    options = {"model": "metric", **overrides}
+    if options["model"] in ("metric", "potential") and "epsilon" not in overrides:
+        options["epsilon"] = RATE / dataset.duration()
+    return FieldConfig(dim=dataset.dim, **options)

@@ -12,7 +12,8 @@ import torch
 from ncds_drake.data.dataset import Dataset, Scaling
 from ncds_drake.fields.build import build_field
 from ncds_drake.fields.config import FieldConfig
-from ncds_drake.skills.base import Field, SkillBase, arrays_of, tensors_of
+from ncds_drake.skills.base import Field, SkillBase, arrays_of, finite, tensors_of
+from ncds_drake.validate import as_states
 
 
 class Skill(SkillBase, kind="plain"):
@@ -26,6 +27,8 @@ class Skill(SkillBase, kind="plain"):
         self.metadata = dict(metadata)
         self.train_config = dict(train_config or {})
         self.sync_scaling()
+        numpy_field = getattr(self.model, "numpy_field", None)
+        self.fast_field = numpy_field() if numpy_field else None   # the same f in float64 numpy, or None
 
     def sync_scaling(self) -> None:
         """Cache c and s in the model's dtype (after construction or a dtype change)."""
@@ -63,6 +66,16 @@ class Skill(SkillBase, kind="plain"):
         self.check_no_condition(condition)
         return self.field
 
+    def velocity(self, x, *, condition=None) -> np.ndarray:
+        """As :meth:`SkillBase.velocity`; a model with a numpy path (the coupling chart of
+        ``metric``) answers in float64 numpy, which is several times quicker for one state."""
+        if self.fast_field is None:
+            return super().velocity(x, condition=condition)
+        self.check_no_condition(condition)
+        arr, single = as_states(x, self.dim, "state")
+        v = finite(self.scale * self.fast_field((arr - self.scaling.center) / self.scale), "the velocity")
+        return v[0] if single else v
+
     def payload(self) -> dict:
         return {"model_config": self.config.to_dict(), "train_config": self.train_config,
                 "state_dict": {k: v.detach().cpu().float() for k, v in self.model.state_dict().items()},
@@ -71,7 +84,10 @@ class Skill(SkillBase, kind="plain"):
 
     @classmethod
     def from_payload(cls, d: dict, path) -> "Skill":
-        model = build_field(FieldConfig(**d["model_config"]))
+        options = dict(d["model_config"])
+        if options.get("model") == "metric":
+            options.setdefault("chart", "spline")   # files from before the coupling chart (0.2)
+        model = build_field(FieldConfig(**options))
         model.load_state_dict(d["state_dict"])
         scaling = Scaling(d["scaling"]["center"].numpy().astype(np.float64), float(d["scaling"]["scale"]))
         return cls(model, scaling, Dataset.from_arrays(arrays_of(d["dataset"])), d["metadata"], d.get("train_config"))

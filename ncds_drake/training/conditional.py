@@ -71,7 +71,7 @@ def train_conditional_skill(data: ConditionalDataset, model_config: FieldConfig 
                             train_config: TrainConfig | None = None, condition: ConditionConfig | None = None,
                             equilibrium: str | None = None, holdout: float = 0.2) -> ConditionalSkill:
     """Learn one conditional field for every task of ``data`` (see the module docstring)."""
-    cfg = train_config or TrainConfig()
+    cfg = (train_config or TrainConfig()).resolved("ncds")
     mcfg = model_config or FieldConfig(dim=data.dim)
     if mcfg.dim != data.dim:
         raise NCDSError(f"model dimension {mcfg.dim} does not match the dataset's D={data.dim}")

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from ncds_drake.data.dataset import Dataset
-from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.config import FieldConfig, default_config
 from ncds_drake.latent.vae import LatentVAE, VAEConfig, check_first_cover, fit_normalisation
 from ncds_drake.safety.riemann import fit_decoder_variance
 from ncds_drake.skills.latent import LatentSkill
@@ -17,6 +17,7 @@ from ncds_drake.training.plain import train_skill
 
 def train_vae(dataset: Dataset, vae_config, cfg: TrainConfig):
     """Fit the latent model's VAE by maximising the ELBO (paper Algorithm Training, line 5)."""
+    cfg = cfg.resolved("ncds")
     torch.manual_seed(cfg.seed)
     x, _ = dataset.stacked()
     x = torch.as_tensor(x[::cfg.subsample], dtype=torch.float32)
@@ -46,7 +47,7 @@ def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: FieldCon
     cfg = train_config or TrainConfig()
     vae, vae_history = fit_latent_vae(dataset, latent_dim, vae_train or cfg, vae_options)
     zs = latent_dataset(vae, dataset)
-    mcfg = model_config or FieldConfig(dim=latent_dim)
+    mcfg = model_config or default_config(zs)
     latent = train_skill(zs, mcfg if mcfg.dim == latent_dim else FieldConfig(**{**asdict(mcfg), "dim": latent_dim}), cfg)
     with torch.no_grad():
         r = torch.cat([vae.encode(torch.as_tensor(p, dtype=torch.float32))[1].norm(dim=-1) for p in dataset.positions])

@@ -7,6 +7,7 @@ best weights, and raises :class:`TrainingError` on a non-finite loss, so a faile
 never reaches a skill file.
 """
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -30,7 +31,7 @@ class TrainConfig:
     """Optimisation settings (saved inside the skill file)."""
 
     epochs: int = 300
-    batch_size: int = 128
+    batch_size: int | None = None  # None: the model's default
     lr: float = 3e-3
     seed: int = 0
     patience: int = 40          # epochs without relative improvement ≥ min_delta
@@ -38,17 +39,38 @@ class TrainConfig:
     max_time: float = 0.0       # wall-clock budget in seconds; 0 means none
     device: str = "cpu"
     scale: bool = True          # train in scaled coordinates (remembered by the skill)
-    subsample: int = 4          # use every k-th demonstration sample
+    subsample: int | None = None  # use every k-th demonstration sample; None: the model's default
     progress: bool = True
+    funnel: float | None = None  # σ of the funnel twins (training/funnel.py); None: the model's default
+    funnel_rate: float = 4.0     # their pull-back rate k, per mean demonstration duration
+    clip: float | None = None    # gradient-norm clipping (0: none); None: the model's default
+
+    def resolved(self, model: str) -> "TrainConfig":
+        """This config with every None replaced by ``model``'s default (``MODEL_DEFAULTS``)."""
+        defaults = MODEL_DEFAULTS.get(model, MODEL_DEFAULTS["ncds"])
+        return dataclasses.replace(self, **{k: v for k, v in defaults.items() if getattr(self, k) is None})
 
     def __post_init__(self):
         for name in ("epochs", "batch_size", "patience", "subsample"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise NCDSError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if not self.lr > 0:
             raise NCDSError(f"lr must be > 0, got {self.lr}")
         if self.max_time < 0:
             raise NCDSError(f"max_time must be >= 0 seconds, got {self.max_time}")
+        if (self.funnel is not None and self.funnel < 0) or self.funnel_rate < 0:
+            raise NCDSError(f"funnel and funnel_rate must be >= 0, got {self.funnel} and {self.funnel_rate}")
+        if self.clip is not None and self.clip < 0:
+            raise NCDSError(f"clip must be >= 0 (0: no clipping), got {self.clip}")
+
+
+# What None means in a TrainConfig, per model (measured: benchmarks/bench_accuracy.py). The
+# metric model trains on every 8th sample plus one funnel twin of each (as many samples as
+# every 4th alone), in batches of 256 (its chart regulariser costs a fixed amount per step),
+# with its gradient norm clipped at 1: at lr 3e-3 an unclipped step now and then threw its
+# chart far off, and early stopping ended the run.
+MODEL_DEFAULTS = {"ncds": {"subsample": 4, "batch_size": 128, "funnel": 0.0, "clip": 0.0},
+                  "metric": {"subsample": 8, "batch_size": 256, "funnel": 0.05, "clip": 1.0}}
 
 
 def resolve_device(name: str) -> torch.device:
@@ -101,12 +123,17 @@ def fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
         perm = torch.randperm(n, generator=generator)
         total = 0.0
         for idx in perm.split(cfg.batch_size):
-            loss = batch_loss(idx)
+            try:
+                loss = batch_loss(idx)
+            except torch.linalg.LinAlgError as exc:   # e.g. a metric model's chart Jacobian gone singular
+                raise TrainingError(f"training diverged: {exc} (try a smaller --lr than {cfg.lr})") from None
             if not torch.isfinite(loss):
                 raise TrainingError(f"training diverged: the loss became {loss.item()} "
                                     f"(try a smaller --lr than {cfg.lr})")
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if cfg.clip:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
             opt.step()
             total += loss.item() * len(idx)
         epoch_loss = total / n
