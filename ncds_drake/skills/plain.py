@@ -28,7 +28,7 @@ class Skill(SkillBase, kind="plain"):
         self.train_config = dict(train_config or {})
         self.sync_scaling()
         numpy_field = getattr(self.model, "numpy_field", None)
-        self.fast_field = numpy_field() if numpy_field else None   # the same f in float64 numpy, or None
+        self.fast_field = numpy_field() if numpy_field else None   # the same f in numpy (weights read now), or None
 
     def sync_scaling(self) -> None:
         """Cache c and s in the model's dtype (after construction or a dtype change)."""
