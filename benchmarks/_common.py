@@ -9,16 +9,13 @@ from pathlib import Path
 
 import torch
 
+from ncds_drake.compiled.cache import cpu as cpu_of_this_machine
+
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "benchmarks"
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_of_this_machine()["cpu"]
     return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads), "
             f"Python {platform.python_version()}")
 

@@ -3,7 +3,8 @@ skills (models/skills/pose.skill, models/skills/panda_v.skill; `make skill` retr
 
 - joint_space: the V-shape skill reproduced, its target reached within 5 mm at the TCP;
 - full_pose and joint_space at real-time factor ≥ 1.0 (plant 1 kHz, latent field 25 / 50 Hz,
-  compiled with torch.compile; the one-off compile time is reported, not counted).
+  the scenarios' float64 numpy query; ``--compile``: the AOTInductor query from the compile
+  cache, whose one-off build or load time is reported, not counted).
 Every start demonstration is run for ``--duration`` simulated seconds.
 Run: python benchmarks/bench_latent_sim.py [--duration 10]
 """
@@ -25,19 +26,21 @@ SKILLS = Path(__file__).resolve().parent.parent / "models" / "skills"
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=10.0)
-    p.add_argument("--demos", type=int, nargs="*", default=[0, 3, 6])
+    p.add_argument("--demos", type=int, nargs="*", help="start demos (default: every demo of each skill)")
     p.add_argument("--rate", type=float, help="latent field rate [Hz] (default: the scenario's latent_field_rate)")
+    p.add_argument("--compile", action="store_true", help="the compiled query (compile: true) instead of numpy")
     a = p.parse_args()
     torch.set_num_threads(1)
     rows, raw = [], []
     for name, file in (("full_pose", "pose.skill"), ("joint_space", "panda_v.skill")):
         skill = load_skill(SKILLS / file)
         start = time.perf_counter()
-        skill.compile()
+        if a.compile:
+            skill.compile(progress=True)
         compile_s = time.perf_counter() - start
-        scenario = load_scenario(name)
+        scenario = dataclasses.replace(load_scenario(name), compile=a.compile)
         rate = a.rate or scenario.latent_field_rate
-        for demo in a.demos:
+        for demo in (a.demos if a.demos else range(skill.dataset.n_demos)):
             r = simulate(dataclasses.replace(scenario, latent_field_rate=rate, start_demo=demo), skill, a.duration)
             if name == "full_pose":
                 error = f"{r['final_position_error_mm']:.2f} mm, {r['final_orientation_error_deg']:.2f}°"
@@ -54,7 +57,8 @@ def main():
     body = (table(["scenario", "field [Hz]", "start demo", "final error (TCP)", "≤ 5 mm", "TCP path vs demo, paper 'DTWD' [mm]",
                    "real-time factor", "≥ 1.0", "compile [s]"], rows)
             + f"\n\n{a.duration:g} s simulated per run; plant 1 kHz, latent field at the rate shown (zero-order hold), "
-              "one torch thread, no Meshcat.")
+              "one torch thread, no Meshcat; the latent query "
+              + ("compiled (AOTInductor, from the compile cache)." if a.compile else "in float64 numpy (`fast_query`)."))
     write_report("latent_sim", "Latent skills on the Panda: full_pose and joint_space", body, raw)
 
 

@@ -6,11 +6,14 @@ unknown options exit 2. Files are only written once their content is complete.
 
 import argparse
 import json
+import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.files import atomic_write
+from ncds_drake.files import atomic_write, check_output_file, check_output_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,13 +41,24 @@ def write_json(data: dict, path) -> None:
     atomic_write(path, lambda f: json.dump(data, f, indent=2))
 
 
+# `train`'s options for --data file:PATH (the keywords of data.load_demonstrations).
+FILE_OPTIONS = ("columns", "obs", "quaternion_columns", "quaternion_order", "rotation_columns", "rate", "smooth",
+                "still_speed", "end_speed", "align_tolerance", "units")
+
+
 def cmd_train(a) -> int:
     from ncds_drake.data import load_dataset
+    from ncds_drake.data.specs import BUNDLED_DROP_FIRST
     from ncds_drake.fields.config import FieldConfig, default_config
     from ncds_drake.training.loop import TrainConfig
     from ncds_drake.training.plain import train_skill
 
-    dataset = load_dataset(a.data, drop_first=a.drop_first)
+    check_output_file(a.out, "my.skill")
+    file_options = {k: getattr(a, k) for k in FILE_OPTIONS if getattr(a, k) is not None}
+    if file_options and not a.data.startswith("file:"):
+        flags = ", ".join("--" + k.replace("_", "-") for k in file_options)
+        raise NCDSError(f"{flags}: for --data file:PATH only, not for the bundled dataset {a.data!r}")
+    dataset = load_dataset(a.data, drop_first=a.drop_first, **file_options)
     if a.latent_dim and not 1 <= a.latent_dim < dataset.dim:
         raise NCDSError(f"--latent-dim must satisfy 1 <= d < D = {dataset.dim} for {a.data}, got {a.latent_dim}")
     options = dict(hidden=a.hidden, activation=a.activation, regulariser=a.reg, beta=a.beta,
@@ -66,7 +80,10 @@ def cmd_train(a) -> int:
                                    transition_rate=a.transition_rate)
     else:
         skill = train_skill(dataset, mcfg, tcfg)
-    skill.metadata["drop_first"] = a.drop_first
+    skill.metadata["drop_first"] = a.drop_first if a.drop_first is not None else \
+        (0 if a.data.startswith("file:") else BUNDLED_DROP_FIRST)
+    if file_options:
+        skill.metadata["file_options"] = file_options
     path = skill.save(a.out)
     m = skill.metadata
     if a.latent_dim:
@@ -96,14 +113,20 @@ def _tasks(skill, task):
 def _per_task(a, run) -> int:
     """Run ``run(a_k, skill_k)`` per task of a conditional skill (JSON files get a suffix)."""
     from ncds_drake.skills import load_skill
+    if a.json:
+        check_output_file(a.json, "result.json")
+    from ncds_drake.threads import EVALUATION_ROWS, choose_threads, parameters_of, torch_threads
     tasks = _tasks(load_skill(a.skill), a.task)
+    threads = choose_threads(parameters_of(tasks[0][1]), EVALUATION_ROWS, a.command)
+    print(threads)
     for k, (label, skill) in enumerate(tasks):
         if label is not None:
             print(f"{label}:")
         json_k = a.json
         if a.json and len(tasks) > 1:
             json_k = str(Path(a.json).with_suffix(f".task{k if a.task is None else a.task}.json"))
-        code = run(argparse.Namespace(**{**vars(a), "json": json_k}), skill)
+        with torch_threads(threads):
+            code = run(argparse.Namespace(**{**vars(a), "json": json_k}), skill)
         if code:
             return code
     return 0
@@ -213,6 +236,7 @@ def cmd_plot(a) -> int:
     from ncds_drake.plots.fields import plot_fields, plot_loss
     from ncds_drake.skills import load_skill
 
+    check_output_folder(a.out)
     skill = load_skill(a.skill)
     tasks, out = _tasks(skill, a.task), Path(a.out)
     if len(tasks) == 1:
@@ -263,6 +287,7 @@ def cmd_train_conditional(a) -> int:
     from ncds_drake.data.conditional import ConditionalDataset, load_conditional
     from ncds_drake.training.conditional import default_condition, train_conditional_skill
 
+    check_output_file(a.out, "my.skill")
     data = load_conditional(a.data)
     if a.condition == "label" and data.kind == "vector":
         data = ConditionalDataset(data.name, data.tasks, "label", task_names=data.task_names)
@@ -295,15 +320,13 @@ def cmd_train_conditional(a) -> int:
 def cmd_simulate(a) -> int:
     import dataclasses
 
-    import torch
-
     from ncds_drake.skills import load_skill
     from ncds_drake.systems.stations.scenario import load_scenario
     from ncds_drake.systems.stations.simulate import simulate
 
-    # The Drake loop queries one state at a time: a second torch thread only adds
-    # synchronisation, and on a busy 2-core machine it is many times slower.
-    torch.set_num_threads(1)
+    for path, example in ((a.html, "replay.html"), (a.json, "run.json")):
+        if path:
+            check_output_file(path, example)
     scenario = load_scenario(a.scenario)
     vision_options = {k: v for k, v in (("position", a.position), ("seed", a.seed), ("hold", a.hold)) if v is not None}
     if scenario.vision is not None and vision_options:
@@ -324,8 +347,9 @@ def print_run(r: dict) -> None:
     """The lines a simulation's result deserves, by what it measured."""
     if "meshcat_url" in r:
         print(f"Meshcat: {r['meshcat_url']}")
+    threads = f", {r['torch_threads']} torch thread{'s' if r['torch_threads'] > 1 else ''}" if "torch_threads" in r else ""
     print(f"{r['scenario']}: {r['duration']:.1f} s simulated in {r['wall_seconds']:.1f} s "
-          f"(real-time factor {r['real_time_factor']:.2f}; the {r['kind']} skill at {r['field_rate_hz']:g} Hz)")
+          f"(real-time factor {r['real_time_factor']:.2f}; the {r['kind']} skill at {r['field_rate_hz']:g} Hz{threads})")
     if "final_error_mm" in r:
         print(f"  final error {r['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
               f"(paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
@@ -352,14 +376,76 @@ def print_run(r: dict) -> None:
         print(f"  replay: {r['html']}")
 
 
+def cmd_record(a) -> int:
+    from ncds_drake.systems.stations.record import record_interactive
+
+    record_interactive(a.scenario, a.out, rate=a.rate)
+    return 0
+
+
+def cmd_sim_driver(a) -> int:
+    import dataclasses
+
+    import torch
+
+    from ncds_drake.skills import load_skill
+    from ncds_drake.systems.stations.lcm_station import describe_url, open_lcm
+    from ncds_drake.systems.stations.scenario import load_scenario
+    from ncds_drake.systems.stations.sim_driver import build_sim_driver, serve
+    from ncds_drake.systems.stations.station import build_station
+
+    if a.json:
+        check_output_file(a.json, "driver.json")
+    torch.set_num_threads(1)
+    scenario = load_scenario(a.scenario)
+    link = scenario.lcm
+    if link.url.startswith("memq://"):
+        raise NCDSError(f"scenario {scenario.name!r}: lcm.url memq:// is in-process only; the stand-in serves another "
+                        "process on a udpm:// URL (`simulate` runs its own stand-in for memq://)")
+    if a.duration is not None and not a.duration > 0:
+        raise NCDSError(f"--duration must be a positive number of seconds, got {a.duration}")
+    lcm = open_lcm(link.url)
+    world = build_station(dataclasses.replace(scenario, hardware="sim"), load_skill(a.skill))
+    driver = build_sim_driver(world, lcm, a.expire_sec)
+    print(f"sim-driver: the simulated Panda of {scenario.name!r} on {describe_url(lcm)}: {link.status_channel} out "
+          f"every {1e3 * scenario.time_step:g} ms, {link.command_channel} in (torque mode, gravity {link.gravity}, "
+          f"commands older than {a.expire_sec:g} s dropped); "
+          + (f"{a.duration:g} s" if a.duration else "Ctrl-C stops it"), flush=True)
+    stats = serve(driver, a.duration, on_ready=lambda: print("sim-driver: ready", flush=True))
+    age = "" if stats["command_age_mean_ms"] is None else \
+        f"; age mean {stats['command_age_mean_ms']:.2f} ms, p99 {stats['command_age_p99_ms']:.2f} ms"
+    print(f"sim-driver: {stats['seconds']:.1f} s, {stats['steps']} steps; of the {stats['commanded_steps']} from the "
+          f"first command to the last, {100 * stats['applied_share']:.1f}% applied one, "
+          f"{100 * stats['fresh_share']:.1f}% a fresh one{age}")
+    if a.json:
+        write_json(stats, a.json)
+    return 0
+
+
+def cmd_export(a) -> int:
+    from ncds_drake.export import export_skill
+    from ncds_drake.skills import load_skill
+
+    exported = export_skill(load_skill(a.skill), a.out, tolerance=a.tolerance, seed=a.seed, progress=not a.quiet)
+    m = exported.metadata
+    print(f"exported the {m['kind']} skill {a.skill} ({m['model']}, D={m['dim']}, {m['units']}) -> {a.out}: "
+          f"AOTInductor package, float64, one state per call; parity {m['parity']} (relative, {m['parity_states']} "
+          f"states); compiled in {m['compile_seconds']} s")
+    return 0
+
+
 def cmd_experiment(a) -> int:
     from ncds_drake.experiments import run_experiment
 
-    out = a.out or f"docs/results/{a.name}"
+    out = check_output_folder(a.out or f"docs/results/{a.name}")
     command = " ".join(["ncds-drake", "experiment", a.name] + (["--quick"] if a.quick else [])
                        + ([f"--seeds {a.seeds}"] if a.seeds != 1 else []))
-    path = run_experiment(a.name, out, seeds=a.seeds, backend=a.backend, workers=a.workers, quick=a.quick,
-                          address=a.address, command=command)
+    try:
+        path = run_experiment(a.name, out, seeds=a.seeds, backend=a.backend, workers=a.workers, quick=a.quick,
+                              address=a.address, command=command)
+    except KeyboardInterrupt as exc:
+        exc.add_note(f"the finished tasks are kept in {out / 'results.json'}; the same command resumes from them")
+        raise
     print(path.read_text())
     print(f"written to {Path(out)}/")
     return 0
@@ -378,6 +464,9 @@ def cmd_datasets(_a) -> int:
     print("                    state [p; Log R] in R⁶ (m, rad); default pose:Angle,Sine")
     print("  panda-v           Panda joint-space V drawings made with Drake's InverseKinematics (7-D, rad)")
     print("  reach             the Panda's hand reaching down to a grasp pose from 6 starts (6-D pose, m and rad)")
+    print("Your own demonstrations (train --data file:PATH; options --columns, --rate, ... in docs/data.md):")
+    print("  file:PATH         a .npz (demo_0, demo_1, ...), a robomimic .h5 (--obs KEY), a .csv file or a folder")
+    print("                    of .csv files (one demo each, a header naming the columns, t the times)")
     print("Conditional sets (ncds-drake train-conditional --data ...):")
     print("  lasa-cond:shape         Angle (ϖ = 0) and Line (ϖ = 1), one network (paper Fig. conditional_toy_example a-b)")
     print("  lasa-cond:target        Angle translated to a 3×3 grid of targets, ϖ = [x*, y*] in mm (c-d)")
@@ -427,18 +516,50 @@ def _add_model_arguments(t, N, T) -> None:
                    help="train on every k-th sample (default 4; 8 for metric, which adds a funnel twin of each)")
 
 
+def _add_file_arguments(t) -> None:
+    """``train``'s options for ``--data file:PATH`` (docs/data.md); each None unless given."""
+    import inspect
+
+    from ncds_drake.data import load_demonstrations
+    default = {k: v.default for k, v in inspect.signature(load_demonstrations).parameters.items()}
+    f = t.add_argument_group("your demonstrations (--data file:PATH)")
+    f.add_argument("--columns", help="state columns, comma-separated (default: all but t and v_NAME velocities)")
+    f.add_argument("--obs", help="robomimic .h5: the observation key(s) data/demo_k/obs/KEY, comma-separated")
+    f.add_argument("--quaternion-columns", help="a quaternion's 4 columns (e.g. qw,qx,qy,qz), turned into the "
+                                                "first-cover rotation vector; needs --quaternion-order")
+    f.add_argument("--quaternion-order", choices=["wxyz", "xyzw"],
+                   help="the quaternion columns' order: wxyz (Drake, Eigen) or xyzw (ROS, scipy, robosuite)")
+    f.add_argument("--rotation-columns", help="rotation-vector columns (3 each, ‖r‖ <= π), e.g. rx,ry,rz")
+    f.add_argument("--rate", type=float, help="resample to this rate in Hz, linearly (or: the sample rate of a "
+                                              "file without times); default: as recorded")
+    f.add_argument("--smooth", type=int, help="Savitzky–Golay window (odd, order 3) for velocities by finite "
+                                              "differences; default: none")
+    f.add_argument("--still-speed", type=float, help="trim the still start: speed below this fraction of the "
+                                                     f"demo's peak (default {default['still_speed']})")
+    f.add_argument("--end-speed", type=float, help="trim the still end, keeping the arrival sample "
+                                                   f"(default {default['end_speed']})")
+    f.add_argument("--align-tolerance", type=float, help="the demos must end within this fraction of their extent "
+                                                         f"of their mean end point (default {default['align_tolerance']})")
+    f.add_argument("--units", help="the state's units (default: the file's, else unitless)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from ncds_drake.evaluation.audit import AuditConfig
     from ncds_drake.evaluation.evaluate import EvalConfig
+    from ncds_drake.export.parity import TOLERANCE
     from ncds_drake.fields.config import FieldConfig as N
     from ncds_drake.training.loop import TrainConfig as T
 
     p = _Parser(prog="ncds-drake", description="Learn contractive motion skills (NCDS) and audit them.")
+    p.add_argument("--threads", type=int, help="torch threads for the command (default: 1 for small networks, "
+                                                "the cores for large work; also NCDS_THREADS)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     t = sub.add_parser("train", help="learn a skill from demonstrations")
     t.add_argument("--data", required=True, help="dataset: lasa:NAME, lasa:A,B[,...] (stacked), lasa4d, lasa8d, "
-                                                  "lasa44, pose[:P,O], panda-v or reach (see `ncds-drake datasets`)")
+                                                  "lasa44, pose[:P,O], panda-v, reach, or your own demonstrations "
+                                                  "file:PATH (.npz, robomimic .h5, .csv or a folder of .csv; "
+                                                  "docs/data.md) (see `ncds-drake datasets`)")
     t.add_argument("--latent-dim", type=int, default=0,
                    help="learn NCDS in a d-dimensional latent space of an injective-flow VAE (0: no VAE)")
     t.add_argument("--vae-epochs", type=int, default=800, help="VAE epochs (latent skills; early stopping)")
@@ -450,7 +571,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="σ of the funnel samples beside the demos, model units (default 0.05 for metric, 0 otherwise)")
     t.add_argument("--funnel-rate", type=float, default=_default(T, "funnel_rate"),
                    help="their pull-back rate, per mean demonstration duration (default %(default)s)")
-    t.add_argument("--drop-first", type=int, default=10, help="samples dropped at each demo's start")
+    t.add_argument("--drop-first", type=int, default=None,
+                   help="samples dropped at each demo's start (default 10 for the bundled sets, 0 for files)")
+    _add_file_arguments(t)
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--no-scale", action="store_true", help="train in the dataset's units, unscaled")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -520,6 +643,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
     s.set_defaults(func=cmd_simulate)
 
+    sd = sub.add_parser("sim-driver", help="the stand-in Franka driver: the simulated Panda on LCM (torque mode)")
+    sd.add_argument("--skill", required=True, help="the skill the scenario is placed for (the arm starts at its start)")
+    sd.add_argument("--scenario", default="draw_lasa",
+                    help="a bundled scenario or your own YAML; its lcm block gives the URL, channels and gravity "
+                         "convention (the same file `simulate` gets with hardware: lcm)")
+    sd.add_argument("--duration", type=float, help="simulated seconds, paced to the wall clock (default: until Ctrl-C)")
+    sd.add_argument("--expire-sec", type=float, default=0.1,
+                    help="drop commands older than this (drake-franka-driver's --expire_sec, default %(default)s)")
+    sd.add_argument("--json", help="write the driver's command statistics here at the end")
+    sd.set_defaults(func=cmd_sim_driver)
+
+    r = sub.add_parser("record", help="teleoperate the simulated Panda's TCP in Meshcat and record demonstrations")
+    r.add_argument("--scenario", default="draw_lasa",
+                   help="a planar scenario (draw_lasa, push_recovery; records x, y in table metres about the "
+                        "scenario's centre) or a pose one (full_pose; the 6-D pose state), or your own YAML file "
+                        "(default %(default)s)")
+    r.add_argument("--out", required=True, help="the .npz demonstration file to write (checked before the session "
+                                                "starts; written on Finish or Ctrl-C, only if a demo was recorded)")
+    r.add_argument("--rate", type=float, default=100.0, help="samples per second (default %(default)g)")
+    r.set_defaults(func=cmd_record)
+
     x = sub.add_parser("experiment", help="run one of the paper's experiments (a sweep) and write its report")
     x.add_argument("name", help="regularisation, lasa-contraction, symmetry, accuracy, ablations or certified")
     x.add_argument("--seeds", type=int, default=1)
@@ -537,6 +681,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--bandwidth", type=float, help="h in latent units (default 0.15 × the codes' box diagonal)")
     v.set_defaults(func=cmd_variance)
 
+    ex = sub.add_parser("export", help="compile a skill's velocity field for a C++ real-time controller (.pt2)")
+    ex.add_argument("skill", help="a plain or latent skill file")
+    ex.add_argument("--out", required=True, help="the .pt2 package to write (only written if its parity check passes)")
+    ex.add_argument("--tolerance", type=float, default=TOLERANCE,
+                    help="largest relative error against the skill on 1000 random states (default %(default)g)")
+    ex.add_argument("--seed", type=int, default=0, help="seed of the parity states")
+    ex.add_argument("--quiet", action="store_true", help="no progress bar")
+    ex.set_defaults(func=cmd_export)
+
     d = sub.add_parser("datasets", help="list the available datasets")
     d.set_defaults(func=cmd_datasets)
     return p
@@ -545,6 +698,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_variance(a) -> int:
     from ncds_drake.safety.riemann import fit_decoder_variance
     from ncds_drake.skills import load_skill
+    check_output_file(a.out or a.skill, "my.skill")
     skill = load_skill(a.skill)
     if skill.kind != "latent":
         raise NCDSError(f"{a.skill} is not a latent skill; a decoder variance only exists for latent skills "
@@ -558,16 +712,55 @@ def cmd_variance(a) -> int:
     return 0
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised in the main thread as Ctrl-C raises KeyboardInterrupt, so the
+    work unwinds alike: atomic writes remove their temporary files, worker pools stop."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, _frame):
+    raise Interrupted(signum)
+
+
+def _leave(code: int) -> None:
+    """End the process now. An interrupted command has cleaned up by the time it gets here,
+    and Python's own teardown of the modules torch and Drake load took 2-3 s on a busy
+    2-core machine (measured), longer than a stop may take."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command (module docstring). SIGINT (Ctrl-C) and SIGTERM stop it with one line
+    and exit 130 and 143; called without ``argv`` (as the ``ncds-drake`` command), the
+    process then ends at once."""
+    stop = (signal.SIGINT, signal.SIGTERM)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, _raise_interrupted) for s in stop} if main_thread else {}
+    command = "ncds-drake"
     try:
-        return args.func(args)
+        args = build_parser().parse_args(argv)
+        command = f"ncds-drake {args.command}"
+        from ncds_drake.threads import overridden
+        with overridden(args.threads):
+            return args.func(args)
     except NCDSError as exc:
-        print(f"ncds-drake {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"ncds-drake {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", []))
+        print(f"{command}: interrupted by {signal.Signals(signum).name}{notes}", file=sys.stderr)
+        if argv is None:
+            _leave(128 + signum)
+        return 128 + signum
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":

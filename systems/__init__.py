@@ -11,7 +11,12 @@ networks.
   ``JointState``; ``CartesianImpedanceController``, ``JointVelocityController``;
   ``PushSource``, ``PhaseSwitch``, ``ImageSwap``;
 - stations (``ncds_drake.systems.stations``): ``Scenario`` / ``load_scenario`` (YAML in
-  models/scenarios), ``build_station``, ``add_skill_chain``, ``simulate``.
+  models/scenarios), ``build_station``, ``add_skill_chain``, ``simulate``;
+- recording demonstrations by teleoperation: ``record_scripted``, ``record_interactive``
+  (``ncds-drake record``), and their systems ``TeleopTarget``, ``ScriptedPose``,
+  ``DemoRecorder``, ``ButtonClicks``, ``ScheduledClicks``;
+- a real Panda over LCM (``hardware: lcm``): ``build_lcm_station`` (an ``LcmStation``),
+  and ``build_sim_driver``, the stand-in driver (``ncds-drake sim-driver``).
 """
 
 from ncds_drake.systems.conditional_system import ConditionalSkillSystem
@@ -30,11 +35,15 @@ from ncds_drake.systems.safety_system import ModulatedSkillSystem, RiemannianMod
 from ncds_drake.systems.skill_base import SkillSystem
 from ncds_drake.systems.skill_system import skill_system
 from ncds_drake.systems.stations.chain import add_skill_chain
+from ncds_drake.systems.stations.lcm_station import LcmStation, build_lcm_station
+from ncds_drake.systems.stations.record import record_interactive, record_scripted
 from ncds_drake.systems.stations.scenario import Scenario, load_scenario, scenario_names
+from ncds_drake.systems.stations.sim_driver import build_sim_driver
 from ncds_drake.systems.stations.simulate import simulate
 from ncds_drake.systems.stations.station import Station, build_station
 from ncds_drake.systems.table_map import TableMap
 from ncds_drake.systems.tcp import TcpPose
+from ncds_drake.systems.teleop import ButtonClicks, DemoRecorder, ScheduledClicks, ScriptedPose, TeleopTarget
 
 __all__ = ["CartesianImpedanceController", "ConditionalSkillSystem", "EndEffectorCommand", "EndEffectorState",
            "ImageSwap", "ImpedanceGains", "JointState", "JointVelocityController", "JointVelocityGains",
@@ -42,3 +51,6 @@ __all__ = ["CartesianImpedanceController", "ConditionalSkillSystem", "EndEffecto
            "PoseState", "PushSource", "RiemannianModulationSystem", "Scenario", "SkillSystem", "Station", "TableMap",
            "TcpPose", "VelocityFieldSystem", "add_skill_chain", "build_station", "load_scenario", "scenario_names",
            "simulate", "skill_system"]
+__all__ += ["ButtonClicks", "DemoRecorder", "ScheduledClicks", "ScriptedPose", "TeleopTarget", "record_interactive",
+            "record_scripted"]
+__all__ += ["LcmStation", "build_lcm_station", "build_sim_driver"]

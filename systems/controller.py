@@ -13,12 +13,14 @@ The law, with E the controlled frame (``panda_tcp`` by default) and everything i
   velocity field can drive the in-plane motion while height and orientation are held.
 * ``D`` is critical damping (scaled by ``damping_ratio``) with respect to the task-space
   inertia Λ = (J M⁻¹ Jᵀ)⁻¹, computed exactly rather than from the diagonal approximation:
-  with K_d the design stiffness, K̃ = Λ^{-1/2} K_d Λ^{-1/2} and D = 2ζ Λ^{1/2} K̃^{1/2} Λ^{1/2}
-  (matrix square roots via ``eigh``). In the coordinates y = Λ^{1/2} x every mode of the
-  linearised, frozen-Λ closed loop is then damped by ζ, and D is symmetric positive
-  definite. K_d equals K except on zero-stiffness axes, where the ``damping_reference``
-  stiffnesses are used instead, so velocity tracking there has the time constant of a
-  critically damped spring of that stiffness.
+  with K_d the design stiffness, K̃ = Λ^{-1/2} K_d Λ^{-1/2} and D = 2ζ Λ^{1/2} K̃^{1/2} Λ^{1/2}.
+  In the coordinates y = Λ^{1/2} x every mode of the linearised, frozen-Λ closed loop is
+  then damped by ζ, and D is symmetric positive definite. K_d equals K except on
+  zero-stiffness axes, where the ``damping_reference`` stiffnesses are used instead, so
+  velocity tracking there has the time constant of a critically damped spring of that
+  stiffness. D/2ζ is the matrix geometric mean Λ # K_d, which is symmetric in its
+  arguments; with S = K_d^{1/2} (diagonal) and B = S Λ⁻¹ S = Q diag(μ) Qᵀ, one
+  eigendecomposition gives both Λ = SQ diag(μ⁻¹) (SQ)ᵀ and D = 2ζ SQ diag(μ^{-1/2}) (SQ)ᵀ.
 * ``J̄ = M⁻¹ Jᵀ Λ`` is the dynamically consistent pseudo-inverse, so the posture torque
   ``τ₀ = K_n (q_nominal − q) − D_n q̇`` does not disturb the task-space motion.
 * ``τ_g = −CalcGravityGeneralizedForces``. The fingers are held at their nominal opening by
@@ -30,7 +32,9 @@ with a VectorLogSink to count saturated steps). NaN or inf on any input raises
 ``RuntimeError`` naming the port.
 
 The mass matrix used for Λ and J̄ is the arm block of the plant's (it includes the
-reflected rotor inertia of the drives and treats the PD-held fingers as locked).
+reflected rotor inertia of the drives and treats the PD-held fingers as locked). Near a
+singularity the eigenvalues of Λ⁻¹ are floored at 1e-9 of the largest (Λ stays bounded;
+the effort limits then cap the torque); there Λ and D come from Λ⁻¹'s own eigenvalues.
 """
 
 from dataclasses import dataclass, fields
@@ -39,9 +43,10 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
+from scipy.linalg import lapack
 
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
-from ncds_drake.systems.torque_command import TorqueCommandSystem
+from ncds_drake.systems.torque_command import TorqueCommandSystem, index_of
 
 
 @dataclass(frozen=True)
@@ -86,9 +91,23 @@ class ImpedanceGains:
         return np.where(stiffness > 0, stiffness, reference)
 
 
+FLOOR = 1e-9   # eigenvalues of Λ⁻¹ below FLOOR · the largest are raised to it
+
+
 def _symmetric_sqrt(A: np.ndarray) -> np.ndarray:
     eigenvalues, Q = np.linalg.eigh(0.5 * (A + A.T))
     return (Q * np.sqrt(np.clip(eigenvalues, 0.0, None))) @ Q.T
+
+
+def floored_inertia_and_damping(Lambda_inv: np.ndarray, K_damping: np.ndarray, damping_ratio: float):
+    """Λ and D from the eigenvalues of Λ⁻¹, floored at FLOOR · the largest (module docstring)."""
+    eigenvalues, Q = np.linalg.eigh(0.5 * (Lambda_inv + Lambda_inv.T))
+    eigenvalues = np.maximum(eigenvalues, FLOOR * max(eigenvalues.max(), 1e-12))
+    Lambda = (Q / eigenvalues) @ Q.T
+    Lambda_half = (Q / np.sqrt(eigenvalues)) @ Q.T
+    Lambda_inv_half = (Q * np.sqrt(eigenvalues)) @ Q.T
+    K_tilde_half = _symmetric_sqrt(Lambda_inv_half @ K_damping @ Lambda_inv_half)
+    return Lambda, 2.0 * damping_ratio * Lambda_half @ K_tilde_half @ Lambda_half
 
 
 class CartesianImpedanceController(TorqueCommandSystem):
@@ -124,12 +143,15 @@ class CartesianImpedanceController(TorqueCommandSystem):
         instance = self._frame_E.model_instance()
 
         arm = [plant.GetJointByName(name, instance) for name in ARM_JOINTS]
-        self._arm_q = np.array([joint.position_start() for joint in arm])
-        self._arm_v = np.array([joint.velocity_start() for joint in arm])
+        self._arm_q = index_of([joint.position_start() for joint in arm])
+        self._arm_v = index_of([joint.velocity_start() for joint in arm])
+        arm_v = np.arange(plant.num_velocities())[self._arm_v]
+        self._arm_vv = np.ix_(arm_v, arm_v) if isinstance(self._arm_v, np.ndarray) else (self._arm_v, self._arm_v)
         fingers = [plant.GetJointByName(name, instance) for name in FINGER_JOINTS
                    if plant.HasJointNamed(name, instance)]
-        self._finger_q = np.array([joint.position_start() for joint in fingers], dtype=int)
-        self._finger_v = np.array([joint.velocity_start() for joint in fingers], dtype=int)
+        self._finger_q = index_of([joint.position_start() for joint in fingers])
+        self._finger_v = index_of([joint.velocity_start() for joint in fingers])
+        self._nq, self._nv = plant.num_positions(), plant.num_velocities()
 
         q_nominal = np.asarray(q_nominal, dtype=float).ravel()
         if q_nominal.size not in (len(arm), len(arm) + len(fingers)) or not np.all(np.isfinite(q_nominal)):
@@ -139,9 +161,19 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._q_nominal_fingers = (q_nominal[len(arm):].copy() if q_nominal.size > len(arm)
                                    else np.zeros(len(fingers)))
 
-        self._K = np.diag(gains.task_stiffness)
+        self._k = gains.task_stiffness                       # K's diagonal
+        self._springs = (bool(np.any(self._k[:3] > 0)), bool(np.any(self._k[3:] > 0)))
         self._K_damping = np.diag(gains.damping_design_stiffness)
-        nx = plant.num_positions() + plant.num_velocities()
+        S = np.sqrt(gains.damping_design_stiffness)          # S = K_d^{1/2}
+        # Same-shape products (B = Λ⁻¹ ⊙ S Sᵀ, SQ = Q ⊙ S 1ᵀ) cost a third of broadcasting ones.
+        self._SS, self._S_rows = np.outer(S, S), np.outer(S, np.ones(6))
+        # Eigenvalues of B = S Λ⁻¹ S are those of Λ⁻¹ scaled by a factor in [min S², max S²]
+        # (Ostrowski), so min μ / max S² ≥ FLOOR · max μ / min S² means the floor is not reached.
+        self._S2_min, self._S2_max = float(S.min() ** 2), float(S.max() ** 2)
+        self._two_zeta = 2.0 * gains.damping_ratio
+        self._p_EoEo = np.zeros(3)
+        self._world = plant.world_frame()
+        nx = self._nq + self._nv
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._pose_port = self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", 6)
@@ -151,6 +183,37 @@ class CartesianImpedanceController(TorqueCommandSystem):
     def gains(self) -> ImpedanceGains:
         return self._gains
 
+    def _spring(self, X_WE_des: RigidTransform) -> np.ndarray:
+        """K e, e = [log(R_des R_WEᵀ); p_des − p_WE]; an axis group without stiffness is 0 (its
+        error is not computed)."""
+        Ke = np.zeros(6)
+        rotation, translation = self._springs
+        if rotation or translation:
+            X_WE = self._plant.CalcRelativeTransform(self._plant_context, self._world, self._frame_E)
+            if rotation:
+                angle_axis = X_WE_des.rotation().multiply(X_WE.rotation().inverse()).ToAngleAxis()
+                Ke[:3] = self._k[:3] * (angle_axis.angle() * angle_axis.axis())
+            if translation:
+                Ke[3:] = self._k[3:] * (X_WE_des.translation() - X_WE.translation())
+        return Ke
+
+    def _damping_and_null_force(self, J_WE: np.ndarray, Minv_JT: np.ndarray, V_err: np.ndarray,
+                                tau0: np.ndarray) -> np.ndarray:
+        """D (V_des − V) − Λ (M⁻¹Jᵀ)ᵀ τ₀ (module docstring): away from singularities from one
+        eigendecomposition B = Q diag(μ) Qᵀ, as SQ (2ζ μ^{-1/2} ⊙ (SQ)ᵀ V_err − μ⁻¹ ⊙ (SQ)ᵀ (M⁻¹Jᵀ)ᵀ τ₀)."""
+        Lambda_inv = np.dot(J_WE, Minv_JT)
+        # LAPACK directly (numpy's eigh reaches LAPACK through much more Python)
+        mu, Q, info = lapack.dsyev(Lambda_inv * self._SS, 1, 1)
+        if info != 0:
+            raise RuntimeError(f"{type(self).__name__}: the eigendecomposition of Λ⁻¹ failed (LAPACK info {info})")
+        null = np.dot(Minv_JT.T, tau0)
+        if mu[0] / self._S2_max < FLOOR * max(mu[-1] / self._S2_min, 1e-12):
+            Lambda, D = floored_inertia_and_damping(Lambda_inv, self._K_damping, self._gains.damping_ratio)
+            return np.dot(D, V_err) - np.dot(Lambda, null)
+        SQ_T = (Q * self._S_rows).T
+        w = self._two_zeta / np.sqrt(mu) * np.dot(SQ_T, V_err) - np.dot(SQ_T, null) / mu
+        return np.dot(SQ_T.T, w)
+
     def _tau(self, context) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         x = self._finite_input(self._state_port, self._state_port.Eval(context))
@@ -159,39 +222,22 @@ class CartesianImpedanceController(TorqueCommandSystem):
         V_WE_des = self._finite_input(self._velocity_port, self._velocity_port.Eval(context))
 
         plant.SetPositionsAndVelocities(ctx, x)
-        q, v = x[:plant.num_positions()], x[plant.num_positions():]
-        world = plant.world_frame()
-        X_WE = plant.CalcRelativeTransform(ctx, world, self._frame_E)
-        J_WE = plant.CalcJacobianSpatialVelocity(
-            ctx, JacobianWrtVariable.kV, self._frame_E, np.zeros(3), world, world)[:, self._arm_v]
-        M = plant.CalcMassMatrix(ctx)[np.ix_(self._arm_v, self._arm_v)]
+        q, v = x[:self._nq], x[self._nq:]
+        J_WE = np.ascontiguousarray(plant.CalcJacobianSpatialVelocity(
+            ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world, self._world)[:, self._arm_v])
+        M = plant.CalcMassMatrix(ctx)[self._arm_vv]
         tau_g = -plant.CalcGravityGeneralizedForces(ctx)
-
-        R_err = X_WE_des.rotation().multiply(X_WE.rotation().inverse())
-        angle_axis = R_err.ToAngleAxis()
-        e = np.concatenate([angle_axis.angle() * angle_axis.axis(),
-                            X_WE_des.translation() - X_WE.translation()])
         v_arm = v[self._arm_v]
-        V_WE = J_WE @ v_arm
 
-        # Λ⁻¹ = J M⁻¹ Jᵀ; its eigen-decomposition gives Λ, Λ^{1/2} and Λ^{-1/2} at once. The
-        # floor keeps Λ bounded near singularities (the effort limits then cap the torque).
-        Minv_JT = np.linalg.solve(M, J_WE.T)
-        eigenvalues, Q = np.linalg.eigh(0.5 * (J_WE @ Minv_JT + (J_WE @ Minv_JT).T))
-        eigenvalues = np.maximum(eigenvalues, 1e-9 * max(eigenvalues.max(), 1e-12))
-        Lambda = (Q / eigenvalues) @ Q.T
-        Lambda_half = (Q / np.sqrt(eigenvalues)) @ Q.T
-        Lambda_inv_half = (Q * np.sqrt(eigenvalues)) @ Q.T
-        K_tilde_half = _symmetric_sqrt(Lambda_inv_half @ self._K_damping @ Lambda_inv_half)
-        D = 2.0 * gains.damping_ratio * Lambda_half @ K_tilde_half @ Lambda_half
-
-        F = self._K @ e + D @ (V_WE_des - V_WE)
-        J_bar = Minv_JT @ Lambda
+        # Λ⁻¹ = J M⁻¹ Jᵀ; with J̄ = M⁻¹ Jᵀ Λ the null-space term is (I − Jᵀ J̄ᵀ) τ₀ = τ₀ − Jᵀ Λ (M⁻¹Jᵀ)ᵀ τ₀.
+        *_, Minv_JT, info = lapack.dgesv(M, J_WE.T)      # LU, as numpy's solve
+        if info != 0:
+            raise RuntimeError(f"{type(self).__name__}: the arm's mass matrix is singular (LAPACK info {info})")
         tau0 = gains.null_stiffness * (self._q_nominal_arm - q[self._arm_q]) - gains.null_damping * v_arm
-        N_T = np.eye(len(self._arm_v)) - J_WE.T @ J_bar.T
+        F = self._spring(X_WE_des) + self._damping_and_null_force(J_WE, Minv_JT, V_WE_des - np.dot(J_WE, v_arm), tau0)
 
-        tau = np.zeros(plant.num_velocities())
-        tau[self._arm_v] = J_WE.T @ F + N_T @ tau0 + tau_g[self._arm_v]
+        tau = np.zeros(self._nv)
+        tau[self._arm_v] = np.dot(J_WE.T, F) + tau0 + tau_g[self._arm_v]
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_nominal_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
         return tau

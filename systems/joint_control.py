@@ -24,7 +24,7 @@ import numpy as np
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS
-from ncds_drake.systems.torque_command import TorqueCommandSystem
+from ncds_drake.systems.torque_command import TorqueCommandSystem, index_of
 
 
 @dataclass(frozen=True)
@@ -92,9 +92,10 @@ class JointVelocityController(TorqueCommandSystem):
         self._gains = gains
         arm = [plant.GetJointByName(name) for name in ARM_JOINTS]
         fingers = [plant.GetJointByName(name) for name in FINGER_JOINTS if plant.HasJointNamed(name)]
-        self._arm_v = np.array([joint.velocity_start() for joint in arm])
-        self._finger_q = np.array([joint.position_start() for joint in fingers], dtype=int)
-        self._finger_v = np.array([joint.velocity_start() for joint in fingers], dtype=int)
+        self._arm_v = index_of([joint.velocity_start() for joint in arm])
+        self._finger_q = index_of([joint.position_start() for joint in fingers])
+        self._finger_v = index_of([joint.velocity_start() for joint in fingers])
+        self._nq, self._nv = plant.num_positions(), plant.num_velocities()
         q_fingers = np.zeros(len(fingers)) if q_fingers is None else np.asarray(q_fingers, dtype=float).ravel()
         if q_fingers.shape != (len(fingers),) or not np.all(np.isfinite(q_fingers)):
             raise NCDSError(f"q_fingers must hold {len(fingers)} finite values [m], got {q_fingers}")
@@ -114,12 +115,12 @@ class JointVelocityController(TorqueCommandSystem):
         x = self._finite_input(self._state_port, self._state_port.Eval(context))
         v_des = self._finite_input(self._velocity_port, self._velocity_port.Eval(context))
         plant.SetPositionsAndVelocities(ctx, x)
-        q, v = x[:plant.num_positions()], x[plant.num_positions():]
+        q, v = x[:self._nq], x[self._nq:]
 
-        vdot_des = np.zeros(plant.num_velocities())
+        vdot_des = np.zeros(self._nv)
         vdot_des[self._arm_v] = self._K_v * (v_des - v[self._arm_v])
         tau_g = -plant.CalcGravityGeneralizedForces(ctx)
-        tau = plant.CalcMassMatrix(ctx) @ vdot_des + plant.CalcBiasTerm(ctx) + tau_g
+        tau = np.dot(plant.CalcMassMatrix(ctx), vdot_des) + plant.CalcBiasTerm(ctx) + tau_g
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
         return tau

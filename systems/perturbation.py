@@ -7,6 +7,8 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import LeafSystem
 
+from ncds_drake.errors import NCDSError
+
 
 class PushSource(LeafSystem):
     """Pushes body B with the force ``force_W`` (N, in W) during [start, start + duration).
@@ -24,16 +26,16 @@ class PushSource(LeafSystem):
         force_W = np.asarray(force_W, dtype=float)
         p_BoBq_B = np.asarray(p_BoBq_B, dtype=float)
         if force_W.shape != (3,) or not np.all(np.isfinite(force_W)):
-            raise ValueError(f"force_W must be 3 finite values (N, in W), got {force_W!r}")
+            raise NCDSError(f"force_W must be 3 finite values (N, in W), got {force_W!r}")
         if p_BoBq_B.shape != (3,) or not np.all(np.isfinite(p_BoBq_B)):
-            raise ValueError(f"p_BoBq_B must be 3 finite values (m, in B), got {p_BoBq_B!r}")
+            raise NCDSError(f"p_BoBq_B must be 3 finite values (m, in B), got {p_BoBq_B!r}")
         if not np.isfinite(start):
-            raise ValueError(f"start must be finite, got {start}")
+            raise NCDSError(f"start must be finite, got {start}")
         if not (np.isfinite(duration) and duration > 0):
-            raise ValueError(f"duration must be finite and > 0, got {duration}")
+            raise NCDSError(f"duration must be finite and > 0, got {duration}")
         if not plant.HasBodyNamed(body_name):
             names = sorted({plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies())})
-            raise ValueError(f"the plant has no body named {body_name!r}; bodies: {', '.join(names)}")
+            raise NCDSError(f"the plant has no body named {body_name!r}; bodies: {', '.join(names)}")
 
         self._start = float(start)
         self._end = float(start) + float(duration)

@@ -7,21 +7,46 @@ orientation RollPitchYaw(π, 0, 0). The skill state is
 
 so R_WE = Exp(r) R_home, and a skill velocity ẋ = [ṗ; ṙ] is the spatial velocity
 V_WE = [ω; v] = [J_l(r) ṙ; ṗ] in W (J_l the left Jacobian of SO(3)). ``PoseState`` turns
-the measured X_WE into x, ``PoseCommand`` the skill's ẋ into the controller's V_WE.
+the measured X_WE into x, ``PoseCommand`` the skill's ẋ into the controller's V_WE; both run
+at every plant step (the command's J_l(r) is the measured r's), so they take Drake's angle–axis
+and a closed-form J_l(r) ṙ on one state rather than the batched, validating ``lie`` maps.
 """
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from ncds_drake.latent.lie import so3_exp, so3_left_jacobian, so3_log
+from ncds_drake.latent.lie import so3_exp, so3_log
 
 POSE_UNITS = "m, rad"
 POSE_CENTRE = (0.45, 0.0, 0.35)                      # c_W [m]
 R_HOME = RotationMatrix(RollPitchYaw(np.pi, 0.0, 0.0))  # hand pointing down
+# Below this angle J_l's coefficients are Taylor series, as in ``lie.so3_left_jacobian``.
+SMALL_ANGLE = 1e-4
+# Within this of π ``lie.so3_log`` takes the axis from the symmetric part and fixes the sign
+# at π; there the measured state uses it, elsewhere Drake's angle–axis agrees to rounding.
+NEAR_PI = 0.5
+
+
+def left_jacobian_times(r, w) -> np.ndarray:
+    """J_l(r) w = w + a r×w + b r×(r×w), a = (1 − cos ζ)/ζ², b = (ζ − sin ζ)/ζ³ (ζ = ‖r‖),
+    for one r and w (3,): ``so3_left_jacobian(r) @ w`` without forming the matrix."""
+    r0, r1, r2 = r.tolist()
+    w0, w1, w2 = w.tolist()
+    theta = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    if theta < SMALL_ANGLE:
+        t2 = theta ** 2
+        a, b = 0.5 - t2 / 24 + t2 ** 2 / 720, 1 / 6 - t2 / 120 + t2 ** 2 / 5040
+    else:
+        a, b = (1 - math.cos(theta)) / theta ** 2, (theta - math.sin(theta)) / theta ** 3
+    c0, c1, c2 = r1 * w2 - r2 * w1, r2 * w0 - r0 * w2, r0 * w1 - r1 * w0          # r × w
+    d0, d1, d2 = r1 * c2 - r2 * c1, r2 * c0 - r0 * c2, r0 * c1 - r1 * c0          # r × (r × w)
+    return np.array([w0 + a * c0 + b * d0, w1 + a * c1 + b * d1, w2 + a * c2 + b * d2])
 
 
 @dataclass(frozen=True)
@@ -35,6 +60,23 @@ class PoseMap:
         R = X_WE.rotation().matrix() @ self.R_home.matrix().T
         return np.concatenate([X_WE.translation() - np.asarray(self.centre_W), so3_log(R)])
 
+    def measured_state(self, X_WE: RigidTransform) -> np.ndarray:
+        """``to_state`` of a pose Drake computed (its rotation valid by construction), from
+        Drake's angle–axis of R_WE R_homeᵀ; within NEAR_PI of π through ``so3_log``."""
+        R = X_WE.rotation().multiply(self._R_home_inverse)
+        angle_axis = R.ToAngleAxis()
+        angle = angle_axis.angle()
+        r = angle * angle_axis.axis() if angle < np.pi - NEAR_PI else so3_log(R.matrix())
+        return np.concatenate([X_WE.translation() - self._centre, r])
+
+    @cached_property
+    def _R_home_inverse(self) -> RotationMatrix:
+        return self.R_home.inverse()
+
+    @cached_property
+    def _centre(self) -> np.ndarray:
+        return np.asarray(self.centre_W, dtype=np.float64)
+
     def to_transform(self, x) -> RigidTransform:
         x = np.asarray(x, dtype=np.float64)
         R = so3_exp(x[3:]) @ self.R_home.matrix()
@@ -46,7 +88,8 @@ class PoseMap:
     @staticmethod
     def spatial_velocity(x, x_dot) -> np.ndarray:
         """V_WE = [ω; v] = [J_l(r) ṙ; ṗ]."""
-        return np.concatenate([so3_left_jacobian(x[3:]) @ x_dot[3:], x_dot[:3]])
+        x, x_dot = np.asarray(x, dtype=np.float64), np.asarray(x_dot, dtype=np.float64)
+        return np.concatenate([left_jacobian_times(x[3:], x_dot[3:]), x_dot[:3]])
 
 
 class PoseState(LeafSystem):
@@ -70,7 +113,7 @@ class PoseState(LeafSystem):
         self.DeclareVectorOutputPort("state", 6, self._calc_state, prerequisites_of_calc={self._X.ticket()})
 
     def _calc_state(self, context, output):
-        output.SetFromVector(self.pose_map.to_state(self._X.Eval(context)))
+        output.SetFromVector(self.pose_map.measured_state(self._X.Eval(context)))
 
 
 class PoseCommand(LeafSystem):

@@ -42,22 +42,21 @@ class ModulatedSkillSystem(SkillSystem):
     in the skill's position coordinates, stacked. Each period the state is encoded,
     u = Φ⁻¹(x) = [z, z_e], the latent field is modulated at z by the guards for these
     centres and the result pushed forward; ``velocity`` (D) holds ẋ, ``latent_state`` (d) z,
-    ``safety`` (2) [S_D, S_O] at z and ``manifold_distance`` (1) ‖z_e‖. ``compile=True``
-    compiles the skill's chart passes and the field's S and ∇S (tens of seconds once each).
+    ``safety`` (2) [S_D, S_O] at z and ``manifold_distance`` (1) ‖z_e‖. The query is the
+    skill's ``fast_query``: float64 numpy, or with ``compile=True`` the AOTInductor package of
+    the whole modulated query from the compile cache (``ModulatedSkill.compile``; the centres
+    are its input, so a moving obstacle never recompiles), both checked against eager float64.
     """
+
+    numpy_state = True
 
     def __init__(self, skill, rate: float = 100.0, compile: bool = False):
         if skill.kind != "modulated":
             raise NCDSError(f"ModulatedSkillSystem needs a modulated skill (a latent skill and its safety field), "
                             f"got a {skill.kind} skill; use skill_system(skill) for any kind")
         super().__init__(skill, rate)
-        if compile:
-            skill.compile()
-            # One query now, as the simulation makes it: the decoder then sees a latent slice of u
-            # (strided), a layout compile()'s check never made, and that first recompile (seconds)
-            # belongs here, not inside a run.
-            with torch.no_grad():
-                skill.query(state_tensor(skill.dataset.positions[0][0], skill.dim, skill.dtype))
+        if compile and skill.compiled is None:
+            skill.compile(progress=True)
         self._obstacles = self.DeclareVectorInputPort("obstacles", skill.obstacle_size)
         self._latent = self.DeclareDiscreteState(skill.latent_dim)
         self._safety = self.DeclareDiscreteState(2)
@@ -67,16 +66,12 @@ class ModulatedSkillSystem(SkillSystem):
         self.DeclareStateOutputPort("safety", self._safety)
         self.DeclareStateOutputPort("manifold_distance", self._distance)
 
-    def query(self, context, x: torch.Tensor) -> dict:
+    def query(self, context, x: np.ndarray) -> dict:
         if not self._obstacles.HasValue(context):
             raise NCDSError("the obstacles port is not connected: give the obstacle centres (skill coordinates)")
-        centres = np.asarray(self._obstacles.Eval(context), dtype=np.float64)
-        with torch.no_grad():
-            v, u, S = self.skill.query(x, centres)
-        u = u[0].double().numpy()
+        v, u, S = self.skill.fast_query(x, self._obstacles.Eval(context))
         d = self.skill.latent_dim
-        return {self._velocity: v[0].double().numpy(), self._latent: u[:d], self._safety: S[0].double().numpy(),
-                self._distance: [np.linalg.norm(u[d:])]}
+        return {self._velocity: v[0], self._latent: u[0, :d], self._safety: S[0], self._distance: [np.linalg.norm(u[0, d:])]}
 
 
 class RiemannianModulationSystem(LeafSystem):

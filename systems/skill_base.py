@@ -39,8 +39,12 @@ class SkillSystem(LeafSystem):
     """Base of the skill systems: the ``state`` → ``velocity`` zero-order hold (module docstring).
 
     A subclass declares its extra ports and discrete states, then calls ``declare_updates``;
-    its ``query(context, x)`` returns {discrete state index: value} with the velocity's.
+    its ``query(context, x)`` returns {discrete state index: value} with the velocity's. x is
+    the measured state as a (1, D) tensor in the skill's dtype, or, where ``numpy_state`` is
+    set (the float64 fast queries), as a (1, D) float64 array.
     """
+
+    numpy_state = False
 
     def __init__(self, skill, rate: float):
         super().__init__()
@@ -61,7 +65,12 @@ class SkillSystem(LeafSystem):
     def _update(self, context, discrete_state):
         start = time.perf_counter()
         try:
-            values = self.query(context, state_tensor(self._state.Eval(context), self.skill.dim, self.skill.dtype))
+            measured = self._state.Eval(context)
+            if self.numpy_state:
+                x = as_states(measured, self.skill.dim, "state")[0]
+            else:
+                x = state_tensor(measured, self.skill.dim, self.skill.dtype)
+            values = self.query(context, x)
             if not all(np.all(np.isfinite(v)) for v in values.values()):
                 raise NCDSError("the skill's output is not finite")
         except NCDSError as exc:

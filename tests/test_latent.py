@@ -183,19 +183,6 @@ def test_latent_skill_system_in_a_diagram(latent4d):
         LatentSkillSystem(latent4d.latent)
 
 
-@pytest.mark.slow
-def test_compiled_query_matches_the_eager_one(latent4d):
-    """torch.compile takes tens of seconds; compile() itself refuses a query that differs."""
-    x = latent4d.dataset.positions[2][::60]
-    eager = latent4d.velocity(x)
-    latent4d.compile()
-    try:
-        assert latent4d.compile_error <= 1e-3
-        assert np.allclose(np.stack([latent4d.velocity(row) for row in x]), eager, rtol=1e-3, atol=1e-6)
-    finally:
-        latent4d._compiled = None
-
-
 def test_certify_of_a_latent_skill_reports_latent_chart_and_ambient_audits(latent_potential, tmp_path, capsys):
     path = latent_potential.save(tmp_path / "latent.skill")
     assert main(["certify", str(path), "--grid", "6", "--samples", "40", "--json", str(tmp_path / "c.json"),

@@ -115,9 +115,8 @@ def test_modulated_skill_system_holds_the_query_at_the_obstacle_input(skill, mod
     system.GetInputPort("state").FixValue(context, x)
     system.GetInputPort("obstacles").FixValue(context, o)
     simulator.Initialize()                                               # the initialization update
-    with torch.no_grad():
-        v, u, S = (t[0].double().numpy() for t in modulated.query(torch.as_tensor(x[None], dtype=torch.float32),
-                                                                     o[None]))
+    with torch.no_grad():      # the system answers in float64 (the numpy query), so the eager reference is float64
+        v, u, S = (t[0].numpy() for t in modulated.to(torch.float64).query(torch.as_tensor(x[None]), o[None]))
     np.testing.assert_allclose(system.GetOutputPort("velocity").Eval(context), v, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(system.GetOutputPort("latent_state").Eval(context), u[:2], rtol=1e-6)
     np.testing.assert_allclose(system.GetOutputPort("safety").Eval(context), S, rtol=1e-6)

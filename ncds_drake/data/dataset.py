@@ -90,31 +90,82 @@ class Dataset:
                    times=split(d["times"]), orientation=tuple(np.asarray(d.get("orientation", ())).tolist()))
 
 
-def preprocess(dataset: Dataset, drop_first: int = 10, min_speed: float = 0.01) -> Dataset:
+def preprocess(dataset: Dataset, drop_first: int = 10, min_speed: float = 0.01, end_speed: float = 0.0,
+               align_tolerance: float | None = None, labels: list[str] | None = None, log=None) -> Dataset:
     """The paper's preprocessing: only the target has zero velocity, all demos end at one target.
 
     Drops the first ``drop_first`` samples of each demonstration and then any further
-    leading samples slower than ``min_speed`` × the demonstration's peak speed; shifts each
+    leading samples slower than ``min_speed`` × the demonstration's peak speed; with
+    ``end_speed`` > 0, also the still end (trailing samples slower than ``end_speed`` × the
+    peak), keeping the first of them, where the demonstration arrived. Shifts each
     demonstration so that its last sample is the common target (the mean of the end
-    points) and sets the velocity there to zero.
+    points) and sets the velocity there to zero. With ``align_tolerance``, a demonstration
+    ending farther than that fraction of the demos' extent (their bounding box's diagonal)
+    from the target is an error rather than a shift. LASA uses the defaults; user files
+    (``prepare.py``) pass their options, name each demo by ``labels`` in errors and print
+    one ``data: ...`` line per step to ``log``.
     """
-    target = np.mean([p[-1] for p in dataset.positions], axis=0)
-    positions, velocities, times = [], [], []
-    for i, (p, v, t) in enumerate(zip(dataset.positions, dataset.velocities, dataset.times)):
+    name = lambda i: labels[i] if labels else f"demo {i}"  # noqa: E731
+    cuts = []
+    for i, (p, v) in enumerate(zip(dataset.positions, dataset.velocities)):
         speed = np.linalg.norm(v, axis=1)
         start = drop_first
         while start < len(p) - 1 and speed[start] < min_speed * speed.max():
             start += 1
         if len(p) - start < 2:
-            raise NCDSError(f"dataset {dataset.name!r}, demo {i}: fewer than 2 samples remain "
+            raise NCDSError(f"dataset {dataset.name!r}, {name(i)}: fewer than 2 samples remain "
                             f"after dropping the first {start}")
-        p = p[start:] + (target - p[-1])
-        v = v[start:].copy()
+        stop = len(p)
+        while stop - start > 2 and max(speed[stop - 1], speed[stop - 2]) < end_speed * speed.max():
+            stop -= 1
+        cuts.append((start, stop))
+    ends = [p[stop - 1] for p, (_, stop) in zip(dataset.positions, cuts)]
+    target = np.mean(ends, axis=0)
+    gaps = [float(np.linalg.norm(end - target)) for end in ends]
+    extent = None
+    if align_tolerance is not None or log is not None:
+        kept = np.concatenate([p[start:stop] for p, (start, stop) in zip(dataset.positions, cuts)])
+        extent = float(np.linalg.norm(kept.max(axis=0) - kept.min(axis=0)))
+    if align_tolerance is not None:
+        i = int(np.argmax(gaps))
+        if gaps[i] > align_tolerance * extent:
+            raise NCDSError(f"dataset {dataset.name!r}, {name(i)}: ends {gaps[i]:.4g} {dataset.units} from the demos' "
+                            f"mean end point, beyond the tolerance {align_tolerance * extent:.4g} "
+                            f"({100 * align_tolerance:g}% of their extent {extent:.4g}); the demonstrations must "
+                            "end at one target")
+    positions, velocities, times = [], [], []
+    for p, v, t, (start, stop) in zip(dataset.positions, dataset.velocities, dataset.times, cuts):
+        p = p[start:stop] + (target - p[stop - 1])
+        v = v[start:stop].copy()
         v[-1] = 0.0
         positions.append(p)
         velocities.append(v)
-        times.append(t[start:] - t[start])
+        times.append(t[start:stop] - t[start])
+    if log is not None:
+        _log_preprocess(log, dataset, drop_first, min_speed, end_speed, align_tolerance, cuts, gaps, target, extent)
     return Dataset(dataset.name, positions, velocities, times, target, dataset.units, dataset.orientation)
+
+
+def _span(values, fmt: str = "d") -> str:
+    """'3' or '3-12': the range of a per-demo number."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _log_preprocess(log, dataset, drop_first, min_speed, end_speed, align_tolerance, cuts, gaps, target,
+                    extent) -> None:
+    if drop_first:
+        log(f"data: dropped the first {drop_first} samples of each demo")
+    if min_speed > 0:
+        log(f"data: trimmed still start (speed < {100 * min_speed:g}% of peak): "
+            f"{_span([start - drop_first for start, _ in cuts])} samples per demo")
+    if end_speed > 0:
+        log(f"data: trimmed still end (speed < {100 * end_speed:g}% of peak; the arrival sample kept): "
+            f"{_span([len(p) - stop for p, (_, stop) in zip(dataset.positions, cuts)])} samples per demo")
+    check = "" if align_tolerance is None else \
+        f", within the tolerance {align_tolerance * extent:.3g} ({100 * align_tolerance:g}% of the demos' extent)"
+    log(f"data: end points aligned on their mean [{', '.join(f'{c:.4g}' for c in target)}]: each demo moved by "
+        f"{_span(gaps, '.3g')} {dataset.units}{check}; velocity 0 there")
 
 
 @dataclass

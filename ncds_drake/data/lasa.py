@@ -37,7 +37,9 @@ def check_name(name: str) -> str:
 
 
 @lru_cache(maxsize=64)
-def _raw_demos(name: str) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
+def raw_demos(name: str) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
+    """Shape ``name``'s demonstrations as recorded: (positions (T, 2) mm, velocities (T, 2)
+    mm/s, times (T,) s) each, before any preprocessing (cached; do not modify in place)."""
     mat = loadmat(str(_data_dir() / f"{name}.mat"))
     demos = []
     for d in mat["demos"][0]:
@@ -49,7 +51,7 @@ def _raw_demos(name: str) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ..
 
 def load_lasa(name: str, drop_first: int = 10) -> Dataset:
     """One LASA shape, preprocessed (see :func:`~ncds_drake.data.dataset.preprocess`)."""
-    demos = _raw_demos(check_name(name))
+    demos = raw_demos(check_name(name))
     raw = Dataset(name, [d[0] for d in demos], [d[1] for d in demos], [d[2] for d in demos],
                   target=np.mean([d[0][-1] for d in demos], axis=0), units="mm")
     return preprocess(raw, drop_first=drop_first)

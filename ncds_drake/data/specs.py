@@ -8,7 +8,12 @@
   shape O; default Angle,Sine), state [p; Log R] in R⁶;
 - ``panda-v``: joint-space demonstrations of the Panda drawing a V (7-D, rad);
 - ``reach``: the Panda's tool centre point reaching down to a grasp pose, in the pose
-  state [p − c_W; Log(R R_homeᵀ)] of the ``full_pose`` scenario (6-D, m, rad).
+  state [p − c_W; Log(R R_homeᵀ)] of the ``full_pose`` scenario (6-D, m, rad);
+- ``file:PATH``: your own demonstrations, an ``.npz``, a robomimic ``.h5``, a ``.csv`` file
+  or a folder of them (``demonstrations.load_demonstrations``; docs/data.md).
+
+The bundled sets drop the first 10 samples of each demonstration (the paper's LASA
+preprocessing), files none, unless ``drop_first`` says otherwise.
 """
 
 from ncds_drake.data.dataset import Dataset
@@ -18,16 +23,30 @@ from ncds_drake.errors import NCDSError
 STACKS = {"lasa4d": ("Angle", "Sine"), "lasa8d": ("Angle", "Sine", "Line", "Sharpc")}
 SHAPES_PER_STACK = {"lasa4d": 2, "lasa8d": 4, "lasa44": 22}
 SPEC_HELP = ("'lasa:NAME', 'lasa:A,B,...', 'lasa4d[:A,B]', 'lasa8d[:A,B,C,D]', 'lasa44[:22 names]', "
-             "'pose[:POSITION,ORIENTATION]', 'panda-v' or 'reach'")
+             "'pose[:POSITION,ORIENTATION]', 'panda-v', 'reach' or 'file:PATH'")
+BUNDLED_DROP_FIRST = 10
 
 
 def _names(rest: str) -> list[str]:
     return [check_name(n.strip()) for n in rest.split(",") if n.strip()]
 
 
-def load_dataset(spec: str, drop_first: int = 10) -> Dataset:
-    """The dataset a spec names (see the module docstring); unknown specs list the valid forms."""
+def load_dataset(spec: str, drop_first: int | None = None, log=print, **file_options) -> Dataset:
+    """The dataset a spec names (see the module docstring); unknown specs list the valid forms.
+
+    ``file_options`` (and ``log``, where its ``data: ...`` lines go) are for ``file:PATH``:
+    the keywords of ``load_demonstrations``; with a bundled set they are an error.
+    """
     kind, _, rest = spec.partition(":")
+    if kind == "file":
+        from ncds_drake.data.demonstrations import load_demonstrations
+        if not rest:
+            raise NCDSError("file:PATH needs the path of a .npz, .h5, .csv file or folder of .csv files")
+        return load_demonstrations(rest, drop_first=0 if drop_first is None else drop_first, log=log, **file_options)
+    if file_options:
+        raise NCDSError(f"the file options {', '.join(sorted(file_options))} apply to file:PATH datasets, "
+                        f"not to the bundled {spec!r}")
+    drop_first = BUNDLED_DROP_FIRST if drop_first is None else drop_first
     if kind == "lasa" and rest:
         names = _names(rest)
         return load_lasa(names[0], drop_first) if len(names) == 1 else load_lasa_stacked(names, drop_first)

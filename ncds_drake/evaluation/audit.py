@@ -38,8 +38,11 @@ class AuditConfig:
     batch: int = 4096
 
     def __post_init__(self):
-        if self.enlarge < 0 or self.grid < 2 or self.samples < 0 or self.batch < 1:
-            raise NCDSError("audit options: enlarge >= 0, grid >= 2, samples >= 0 and batch >= 1 are required")
+        if not (np.isfinite(self.enlarge) and self.enlarge >= 0) or self.grid < 2 or self.samples < 0 or self.batch < 1:
+            raise NCDSError("audit options: enlarge >= 0 (finite), grid >= 2, samples >= 0 and batch >= 1 are required")
+        if self.samples > self.max_grid * 10:
+            raise NCDSError(f"audit options: at most {self.max_grid * 10} random samples (the points are held in "
+                            f"memory at once), got {self.samples}")
 
 
 def audit_points(lo: np.ndarray, hi: np.ndarray, cfg: AuditConfig) -> tuple[np.ndarray, int]:

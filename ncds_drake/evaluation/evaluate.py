@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from ncds_drake.errors import NCDSError
 from ncds_drake.evaluation.metrics import (
     DemoRegion,
     contraction_rate,
@@ -26,6 +27,8 @@ from ncds_drake.evaluation.metrics import (
 )
 from ncds_drake.skills.plain import Skill
 
+MAX_POINTS = 10 ** 7   # points of an evaluation's curves: 100× the paper's 100 curves × 1000 steps
+
 
 @dataclass
 class EvalConfig:
@@ -37,6 +40,17 @@ class EvalConfig:
     region_margin: float = 0.05  # hull margin, as a fraction of the demos' largest extent
     jacobian_grid: int = 400     # points for contraction rate and spread
     nearby_offset: float = 1e-3  # neighbour distance, as a fraction of the largest extent
+
+    def __post_init__(self):
+        if not (self.curves >= 1 and self.steps >= 2 and self.jacobian_grid >= 1):
+            raise NCDSError(f"evaluation needs curves >= 1, steps >= 2 and jacobian_grid >= 1, got {self.curves}, "
+                            f"{self.steps} and {self.jacobian_grid}")
+        if self.curves * self.steps > MAX_POINTS or self.jacobian_grid > MAX_POINTS:
+            raise NCDSError(f"curves × steps = {self.curves * self.steps:.3g} and jacobian_grid = {self.jacobian_grid:.3g} "
+                            f"points: at most {MAX_POINTS:.0e} each (the points are held in memory at once)")
+        margins = (self.box_enlarge, self.region_margin, self.nearby_offset)
+        if not all(np.isfinite(m) and m >= 0 for m in margins):
+            raise NCDSError(f"box_enlarge, region_margin and nearby_offset must be finite and >= 0, got {margins}")
 
 
 def reproduce_demos(skill: Skill) -> list[np.ndarray]:

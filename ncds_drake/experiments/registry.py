@@ -4,7 +4,6 @@ Paper figures are quoted from the extended NCDS paper's tables; the report sets 
 beside them, mean ± std over seeds, and names the command that made it.
 """
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -13,6 +12,7 @@ import numpy as np
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.experiments.backend import run_tasks
+from ncds_drake.experiments.journal import Journal
 from ncds_drake.experiments.run import run_task
 from ncds_drake.experiments.task import Task, skill_path
 from ncds_drake.files import atomic_write
@@ -355,8 +355,12 @@ EXPERIMENTS = {
 
 
 def run_experiment(name: str, out, seeds: int = 1, backend: str = "local", workers: int = 1,
-                   quick: bool = False, address: str | None = None, command: str = "") -> Path:
-    """Run an experiment's sweep and write results.json, README.md (the table) and figures to ``out``."""
+                   quick: bool = False, address: str | None = None, command: str = "", log=print) -> Path:
+    """Run an experiment's sweep and write results.json, README.md (the table) and figures to ``out``.
+
+    results.json is the sweep's journal (``journal.py``): each task's result is added as it
+    finishes, and tasks whose results it already holds (an interrupted run's) are not run
+    again; the report is made from the journal, so it is the same either way."""
     if name not in EXPERIMENTS:
         raise NCDSError(f"unknown experiment {name!r}; expected one of {sorted(EXPERIMENTS)}")
     if seeds < 1:
@@ -366,10 +370,17 @@ def run_experiment(name: str, out, seeds: int = 1, backend: str = "local", worke
     tasks = exp.tasks(seeds, quick)
     for t in tasks:
         t.save_to = str(out / "skills") if name == "ablations" else ""
-    results = run_tasks(exp.runner, tasks, backend, 1 if exp.serial else workers, address)
+    journal = Journal(out / "results.json", tasks)
+    todo = journal.pending()
+    if len(todo) < len(tasks):
+        log(f"{name}: {len(tasks) - len(todo)} of {len(tasks)} tasks are done in {journal.path}; "
+            f"running the other {len(todo)}")
+    run_tasks(exp.runner, [tasks[i] for i in todo], backend, 1 if exp.serial else workers, address,
+              done=lambda j, result: journal.add(todo[j], result))
+    results = journal.results()
     command = command or f"ncds-drake experiment {name}"
     table = exp.report(results, out, command)
-    atomic_write(out / "results.json", lambda f: json.dump(results, f, indent=2))
+    journal.write(complete=True)
     text = (f"# {exp.title}\n\nMade by `{command}`{' (quick smoke run: tiny networks, few epochs)' if quick else ''}; "
             f"{seeds} seed(s) per cell, mean ± std.\n\n{table}\n")
     atomic_write(out / "README.md", lambda f: f.write(text))

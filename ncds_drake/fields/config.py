@@ -11,6 +11,7 @@ A bare ``FieldConfig(dim)`` is the paper's NCDS. What a user gets without option
 certified ``metric`` model, whose contraction holds for the field the code computes.
 """
 
+import math
 from dataclasses import asdict, dataclass
 
 from ncds_drake.errors import NCDSError
@@ -22,6 +23,8 @@ ANCHORS = ("target", "learned", "pinned")
 JACOBIANS = ("symmetric", "asymmetric", "unconstrained")
 MODELS = ("ncds", "mlp", "node", "potential", "metric")
 CHARTS = ("coupling", "spline")
+MAX_NODES = 1024          # Gauss–Legendre nodes K: exact to degree 2K − 1 (K = 8 agreed with dopri5 to 1e-8)
+MAX_WEIGHTS = 10 ** 8     # weights of the networks (400 MB in float32): a guard against a typo, not a model limit
 RATE = 4.0  # the default certified rate μ of ``default_config``, per mean demonstration duration
 
 
@@ -78,8 +81,15 @@ class FieldConfig:
         if self.integrator != "quadrature" and self.integrator not in ODEINT_METHODS:
             raise NCDSError(f"unknown integrator {self.integrator!r}; expected 'quadrature' "
                             f"or one of {ODEINT_METHODS}")
-        if self.nodes < 1:
-            raise NCDSError(f"nodes must be >= 1, got {self.nodes}")
+        if not 1 <= self.nodes <= MAX_NODES:
+            raise NCDSError(f"nodes must be in 1..{MAX_NODES}, got {self.nodes}")
+        if not (math.isfinite(self.epsilon) and math.isfinite(self.beta)):
+            raise NCDSError(f"epsilon and beta must be finite, got {self.epsilon} and {self.beta}")
+        widths = (self.dim + self.condition_dim, *self.hidden, self.dim * self.dim)
+        weights = sum(a * b for a, b in zip(widths, widths[1:])) + self.chart_layers * self.chart_width ** 2
+        if weights > MAX_WEIGHTS:
+            raise NCDSError(f"hidden {self.hidden} (or the chart's {self.chart_layers} × {self.chart_width}) make about "
+                            f"{weights:.2g} weights, more than {MAX_WEIGHTS:.0e}: is a width mistyped?")
         if int(self.condition_dim) != self.condition_dim or self.condition_dim < 0:
             raise NCDSError(f"condition_dim must be an integer >= 0, got {self.condition_dim!r}")
         self.condition_dim = int(self.condition_dim)

@@ -10,12 +10,21 @@ The knot networks use a smooth activation (SiLU). zuko's default, ReLU, makes ψ
 piecewise C¹ in the conditioning coordinates: J_ψ then jumps across hyperplanes, the
 field J_ψ⁻¹ g jumps with it, and curves slid along such a surface while their chart
 distance grew step after step. With SiLU, ψ is C¹ everywhere.
+
+Each flow also has a float64 numpy twin (``numpy_flow()``; the spline arithmetic in
+``latent.rqs``) for single queries, where torch's per-operation cost dominates: the same
+maps with exact forward-mode tangents carried beside the values, checked against zuko and
+autograd in the tests.
 """
 
+import numpy as np
 import torch
 import zuko
 from torch import nn
+from zuko.nn import MaskedLinear
 from zuko.transforms import MonotonicRQSTransform
+
+from ncds_drake.latent import rqs
 
 
 class SplineFlow(nn.Module):
@@ -48,6 +57,11 @@ class SplineFlow(nn.Module):
         J = torch.stack(rows, dim=1)
         return (y, J) if keep_graph else (y.detach(), J.detach())
 
+    def numpy_flow(self) -> "NumpySplineFlow | None":
+        """The float64 numpy twin of ψ and J_ψ (weights read now), or None for a zuko
+        layout it does not know."""
+        return NumpySplineFlow.of(self)
+
 
 class ResidualNet(nn.Module):
     """A conditioner: input layer, ``blocks`` residual tanh blocks of ``width`` units, output layer."""
@@ -66,6 +80,12 @@ class ResidualNet(nn.Module):
         for block in self.blocks:
             h = h + block(h)
         return self.out(torch.tanh(h))
+
+    def arrays(self) -> tuple:
+        """(input, blocks, output) weights as float64 numpy (W transposed, b), for ``NumpyResidualNet``."""
+        def linear(layer):
+            return layer.weight.detach().cpu().double().numpy().T.copy(), layer.bias.detach().cpu().double().numpy()
+        return linear(self.inp), [(*linear(b[1]), *linear(b[3])) for b in self.blocks], linear(self.out)
 
 
 class SplineCoupling(nn.Module):
@@ -141,3 +161,161 @@ class InjectiveFlow(nn.Module):
         """(z, z_e) = split(ι⁻¹(x)): the latent code and the discarded coordinates."""
         u = self.inverse(x)
         return u[..., :self.latent_dim], u[..., self.latent_dim:]
+
+    def numpy_flow(self) -> "NumpyInjectiveFlow":
+        """The float64 numpy twin of ι, ι⁻¹ and their tangents (weights read now)."""
+        return NumpyInjectiveFlow(self)
+
+
+# The numpy twins. Tangents carry a leading axis of r directions: t (r, B, n) beside a value (B, n).
+class NumpyResidualNet:
+    """A ``ResidualNet``'s value, keeping the slopes its tangent needs, and that tangent."""
+
+    def __init__(self, net: ResidualNet):
+        (self.w_in, self.b_in), self.blocks, (self.w_out, self.b_out) = net.arrays()
+
+    def value(self, a: np.ndarray) -> tuple[np.ndarray, tuple]:
+        h = a @ self.w_in + self.b_in
+        slopes = []
+        for w1, b1, w2, b2 in self.blocks:
+            g1 = np.tanh(h)
+            g2 = np.tanh(g1 @ w1 + b1)
+            h = h + g2 @ w2 + b2
+            slopes.append((1.0 - g1 * g1, 1.0 - g2 * g2))
+        g = np.tanh(h)
+        return g @ self.w_out + self.b_out, (slopes, 1.0 - g * g)
+
+    def tangent(self, saved: tuple, ta: np.ndarray) -> np.ndarray:
+        """The net's tangent (r, B, out) at the point ``value`` saved, for input tangents ta (r, B, in)."""
+        slopes, last = saved
+        th = ta @ self.w_in
+        for (s1, s2), (w1, _, w2, _) in zip(slopes, self.blocks):
+            th = th + (s2 * ((s1 * th) @ w1)) @ w2
+        return (last * th) @ self.w_out
+
+
+class NumpySplineCoupling:
+    """A ``SplineCoupling`` in numpy: forward (with tangents), inverse, and the forward tangent
+    at a point the inverse passed (the conditioner's value and the knots reused)."""
+
+    def __init__(self, layer: SplineCoupling):
+        self.flip, self.kept, self.bins, self.bound = layer.flip, layer.kept, layer.bins, layer.bound
+        self.net = NumpyResidualNet(layer.conditioner)
+
+    def halves(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = u[..., ::-1] if self.flip else u
+        return u[..., :self.kept], u[..., self.kept:]
+
+    def join(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        u = np.concatenate([a, b], -1)
+        return u[..., ::-1] if self.flip else u
+
+    def spline(self, a: np.ndarray) -> tuple:
+        p, saved = self.net.value(a)
+        K, knot_saved = rqs.knots(p.reshape(*p.shape[:-1], -1, 3 * self.bins - 1), self.bins, self.bound)
+        return K, saved, knot_saved
+
+    def forward(self, u: np.ndarray, t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        a, b = self.halves(u)
+        spline = self.spline(a)
+        y, point = rqs.forward(spline[0], b)
+        return self.join(a, y), (None if t is None else self.tangent((*spline, point), t))
+
+    def inverse(self, y: np.ndarray) -> tuple[np.ndarray, tuple]:
+        a, b = self.halves(y)
+        spline = self.spline(a)
+        x, point = rqs.inverse(spline[0], b)
+        return self.join(a, x), (*spline, point)
+
+    def tangent(self, saved: tuple, t: np.ndarray) -> np.ndarray:
+        """The layer's output tangent at the point ``saved`` (from ``inverse``), input tangents t (r, B, D)."""
+        K, net_saved, knot_saved, point = saved
+        ta, tb = self.halves(t)
+        tp = self.net.tangent(net_saved, ta)
+        K_t = rqs.knot_tangent(K, knot_saved, tp.reshape(*tp.shape[:-1], -1, 3 * self.bins - 1))
+        return self.join(ta, rqs.tangent(point, K_t, tb))
+
+
+class NumpyInjectiveFlow:
+    """ι and ι⁻¹ of an ``InjectiveFlow`` in float64 numpy, with tangents of ι.
+
+    ``inverse`` keeps each layer's conditioner and knots, so the push-forward J_ι(u) u̇ at
+    the code it found costs the tangents alone (``push_forward``): the encoder and the
+    decoder's JVP are one pass through the weights."""
+
+    def __init__(self, flow: InjectiveFlow):
+        self.latent_dim, self.dim = flow.latent_dim, flow.dim
+        self.layers = [NumpySplineCoupling(layer) for layer in flow.layers]
+
+    def forward(self, u: np.ndarray, t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(ι(u), J_ι(u) t) for u (B, D) and tangents t (r, B, D) (None: the value alone)."""
+        for layer in self.layers:
+            u, t = layer.forward(u, t)
+        return u, t
+
+    def inverse(self, x: np.ndarray) -> tuple[np.ndarray, list]:
+        """(ι⁻¹(x), what ``push_forward`` needs)."""
+        saved = []
+        for layer in reversed(self.layers):
+            x, s = layer.inverse(x)
+            saved.append(s)
+        return x, saved[::-1]
+
+    def push_forward(self, saved: list, t: np.ndarray) -> np.ndarray:
+        """J_ι(u) t (r, B, D) at the code u that ``inverse`` returned with ``saved``."""
+        for layer, s in zip(self.layers, saved):
+            t = layer.tangent(s, t)
+        return t
+
+
+def silu_and_slope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x σ(x), σ(x)(1 + x(1 − σ(x)))): SiLU and its derivative."""
+    sig = 1.0 / (1.0 + np.exp(-x))
+    return x * sig, sig * (1.0 + x * (1.0 - sig))
+
+
+class NumpySplineFlow:
+    """ψ(x) and J_ψ(x) of a ``SplineFlow`` (zuko's NSF: masked autoregressive transforms of
+    SiLU masked MLPs and monotonic RQS) in float64 numpy, J_ψ by D forward tangents."""
+
+    def __init__(self, transforms: list, dim: int):
+        self.transforms, self.dim = transforms, dim
+
+    @classmethod
+    def of(cls, flow: SplineFlow) -> "NumpySplineFlow | None":
+        transforms = []
+        for t in flow.flow.transform.transforms:
+            univariate = getattr(t, "univariate", None)
+            shapes = [tuple(s) for s in getattr(t, "shapes", ())]
+            if getattr(univariate, "func", None) is not MonotonicRQSTransform or len(shapes) != 3 or \
+                    univariate.keywords.get("slope") != rqs.MIN_SLOPE:
+                return None
+            bins = shapes[0][0]
+            bound = float(univariate(*[torch.zeros(s) for s in shapes]).horizontal[-1])
+            layers = []
+            for m in t.hyper:
+                if isinstance(m, MaskedLinear):
+                    layers.append(((m.mask * m.weight).detach().double().numpy().T.copy(),
+                                   m.bias.detach().double().numpy()))
+                elif not isinstance(m, nn.SiLU):
+                    return None
+            transforms.append((layers, bins, bound))
+        return cls(transforms, flow.dim)
+
+    def with_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ψ(x), J_ψ(x)): (B, D) and (B, D, D), for x (B, D)."""
+        x = np.asarray(x, dtype=np.float64)
+        t = np.broadcast_to(np.eye(self.dim)[:, None, :], (self.dim, *x.shape))
+        for layers, bins, bound in self.transforms:
+            h, th = x, t
+            for i, (w, b) in enumerate(layers):
+                h, th = h @ w + b, th @ w
+                if i < len(layers) - 1:
+                    h, slope = silu_and_slope(h)
+                    th = slope * th
+            p = h.reshape(*h.shape[:-1], self.dim, -1)
+            K, saved = rqs.knots(p, bins, bound)
+            K_t = rqs.knot_tangent(K, saved, th.reshape(*th.shape[:-1], self.dim, -1))
+            x, point = rqs.forward(K, x)
+            t = rqs.tangent(point, K_t, t)
+        return x, np.moveaxis(t, 0, -1)

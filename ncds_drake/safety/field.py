@@ -102,6 +102,8 @@ class SafetyField:
     ``guide`` (``safety.guides.Guide``, or None) picks the tangential field's side.
     """
 
+    far = FAR
+
     def __init__(self, skill, obstacles=(), config: SafetyConfig = SafetyConfig(),
                  variance: DecoderVariance | None = None, position_start: int = 0, alphas=None):
         if not getattr(skill, "is_latent", False) or not hasattr(skill, "vae"):
@@ -116,7 +118,7 @@ class SafetyField:
             raise NCDSError(f"{len(self.alphas)} α values for {len(self.obstacles)} obstacles")
         self.check_centres(self.centres())
         self.guide = None
-        self.fast = None                     # the torch.compile'd S and ∇S, once compile() is called
+        self.fast = None                     # S and ∇S in float64 numpy, once compile() is called
         self.compile_error = None
         self.A_inv = torch.linalg.inv(self.mean_pullback())
 
@@ -140,7 +142,7 @@ class SafetyField:
 
     def centres(self) -> np.ndarray:
         """The field's own obstacle centres (K, P)."""
-        return np.array([o.center for o in self.obstacles], dtype=np.float64).reshape(len(self.obstacles), -1)
+        return np.array([o.center for o in self.obstacles], dtype=np.float64).reshape(len(self.obstacles), self.position_dim)
 
     def check_centres(self, centres) -> np.ndarray:
         """Obstacle centres as a finite (K, P) array, (K·P,) accepted; refused when one covers the
@@ -213,13 +215,12 @@ class SafetyField:
     def scaled_fields(shares: torch.Tensor, alphas: torch.Tensor) -> torch.Tensor:
         """[S_D, S_1 … S_K] = α / share (FAR where a share underflows)."""
         safe = shares > alphas / FAR
-        return torch.where(safe, alphas / torch.where(safe, shares, torch.ones_like(shares)),
-                           torch.full_like(shares, FAR))
+        return torch.where(safe, alphas / torch.where(safe, shares, 1.0), FAR)
 
-    def guards_of(self, z: torch.Tensor, centres, radii, weights, alphas) -> torch.Tensor:
+    def guards_of(self, z: torch.Tensor, centres, radii, weights, alphas, decode=None) -> torch.Tensor:
         """(B, 2): [S_D, S_O] at z (B × d), from explicit parameters; S_O is the soft minimum
-        over the obstacles."""
-        x = self.skill.vae.decode(z).double()
+        over the obstacles. ``decode`` replaces μ (the compiled query's traceable form)."""
+        x = (self.skill.vae.decode if decode is None else decode)(z).double()
         fields = self.scaled_fields(self.volume_shares(z, x, centres, radii, weights), alphas)
         if fields.shape[-1] == 1:
             return torch.cat([fields, torch.full_like(fields, FAR)], dim=-1)
@@ -227,7 +228,7 @@ class SafetyField:
         S_O = -tau * torch.logsumexp(-fields[:, 1:] / tau, dim=-1, keepdim=True)
         return torch.cat([fields[:, :1], S_O], dim=-1)
 
-    def guards_and_gradients(self, z, centres, radii, weights, alphas):
+    def guards_and_gradients(self, z, centres, radii, weights, alphas, decode=None):
         """(S (B, 2), ∇S (B, 2, d)): d forward-mode JVPs of S(z), one per latent axis (the
         rows are independent, so one tangent e_i serves the batch): exact autograd of the
         realized field, first derivatives of the flow only."""
@@ -235,7 +236,7 @@ class SafetyField:
         for i in range(z.shape[-1]):
             e = torch.zeros_like(z)
             e[:, i] = 1.0
-            S, col = torch.func.jvp(lambda zz: self.guards_of(zz, centres, radii, weights, alphas), (z,), (e,))
+            S, col = torch.func.jvp(lambda zz: self.guards_of(zz, centres, radii, weights, alphas, decode), (z,), (e,))
             columns.append(col)
         return S, torch.stack(columns, dim=-1)
 
@@ -296,7 +297,10 @@ class SafetyField:
         also inside the data guard's band. g = ‖v‖ t, t ⊥ n_O (``tangent``), β from the
         obstacles' stall ‖G_O v‖/‖v‖ (module docstring)."""
         S, grad = self.distance_and_gradient(z, centres)
-        S, grad = S.to(f.dtype), grad.to(f.dtype)
+        return self.modulation(z, f, S.to(f.dtype), grad.to(f.dtype)), S
+
+    def modulation(self, z: torch.Tensor, f: torch.Tensor, S: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+        """f̂ (B, d) from the guards S (B, 2) and their gradients (B, 2, d) at z (``modulate``)."""
         G_D, _ = self.guard_factor(S[:, 0], grad[:, 0], f)
         v = torch.einsum("bij,bj->bi", G_D, f)
         G_O, n_O = self.guard_factor(S[:, 1], grad[:, 1], v)
@@ -309,7 +313,7 @@ class SafetyField:
                                torch.zeros_like(speed))
             g = speed[:, None] * self.tangent(z, n_O, v)
             out = out + beta[:, None] * torch.einsum("bij,bj->bi", G_O, g)
-        return out, S
+        return out
 
     def tangent(self, z: torch.Tensor, n: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """t ⊥ n of unit length: towards the guide's next node when a guide is set
@@ -328,26 +332,31 @@ class SafetyField:
         return t / norm
 
     # Speed and files.
-    def compile(self, tolerance: float = 1e-3) -> "SafetyField":
-        """Compile S and ∇S (decoder JVPs included) with torch.compile, once per number of
-        obstacles (their positions are inputs: moving them never recompiles), and check the
-        compiled ∇S against eager on the demonstrations (relative ``tolerance``)."""
-        z = torch.as_tensor(self.skill.encode(np.concatenate([p[::40] for p in self.skill.dataset.positions])),
-                            dtype=self.skill.dtype)
+    def compile(self, tolerance: float = 1e-6) -> "SafetyField":
+        """Give S and ∇S a fast path: the float64 numpy twin with the JVPs in closed form
+        (``query.safety``; the obstacle centres stay inputs, so moving them costs nothing),
+        used for queries without grad. It is checked against this field in float64 on the
+        demonstrations' codes and refused (NCDSError) if ∇S differs by more than
+        ``tolerance`` (relative)."""
+        from ncds_drake.query.latent import LatentQuery
+        from ncds_drake.query.safety import SafetyQuery
+        reference = SafetyField(self.skill.to(torch.float64), self.obstacles, self.config, self.metric.variance,
+                                self.position_start, self.alphas)
+        z = torch.as_tensor(reference.skill.encode(np.concatenate([p[::40] for p in self.skill.dataset.positions])))
         params = self.parameters()
         with torch.no_grad():
-            S0, g0 = self.guards_and_gradients(z, *params)
-            try:
-                fast = torch.compile(self.guards_and_gradients, dynamic=False)
-                S1, g1 = (torch.cat(t) for t in zip(*[fast(row[None].contiguous(), *params) for row in z]))
-            except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
-                raise NCDSError(f"torch.compile failed for the safety field ({type(exc).__name__}: {exc}); "
-                                "run without compiling") from None
+            S0, g0 = reference.guards_and_gradients(z, *params)
+        query = SafetyQuery(self, LatentQuery(self.skill))
+        S1, g1 = query.guards(z.numpy(), params[0].numpy())
         scale = g0.norm(dim=-1).clamp_min(1e-6 * float(g0.norm(dim=-1).max()))
-        err = float(((g1 - g0).norm(dim=-1) / scale).max())
+        err = float(((torch.from_numpy(g1) - g0).norm(dim=-1) / scale).max())
         if not err <= tolerance:
-            raise NCDSError(f"the compiled safety gradient differs from eager by {err:.2e} (tolerance "
+            raise NCDSError(f"the fast safety gradient differs from eager float64 by {err:.2e} (tolerance "
                             f"{tolerance:g}); run without compiling")
+
+        def fast(z, centres, radii, weights, alphas):     # radii, weights and α are the field's own
+            S, grad = query.guards(z.double().numpy(), centres.numpy())
+            return torch.from_numpy(S), torch.from_numpy(grad)
         self.fast, self.compile_error = fast, err
         return self
 

@@ -236,19 +236,73 @@ class SkillBase(abc.ABC):
 
     @classmethod
     def from_dict(cls, d: dict, path) -> "SkillBase":
-        """The skill of a file dictionary of this kind; any inconsistency is a SkillFileError."""
+        """The skill of a file dictionary of this kind; any inconsistency is a SkillFileError.
+
+        The skill made is written back (``to_dict``) and every tensor of the file compared
+        with its counterpart: a tensor of another dtype or shape than the skill's own, or a
+        non-finite one, is refused here rather than converted or met at the first query."""
         try:
-            return cls.from_payload(d, path)
+            skill = cls.from_payload(d, path)
+            check_tensors(d, skill.to_dict(), path)
+            check_dimensions(skill, path)
+            return skill
         except SkillFileError:
             raise
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
             raise SkillFileError(path, f"{cls.kind} skill file is incomplete or inconsistent: "
-                                       f"{type(exc).__name__}: {exc}") from None
+                                       f"{type(exc).__name__}: {one_line(exc)}") from None
 
     @classmethod
     def load(cls, path) -> "SkillBase":
         """Read a skill file of any kind (the friendly name of :func:`load_skill`)."""
         return load_skill(path)
+
+
+def one_line(message) -> str:
+    """A message on one line (torch's state-dict errors span several)."""
+    return " ".join(str(message).split())
+
+
+def check_tensors(found, written, path, where: str = "") -> None:
+    """Every tensor in ``found`` (a skill file's dictionary) has the dtype and shape of the
+    one at the same place in ``written`` (what the skill made of it writes) and is finite;
+    places ``written`` does not have are left alone."""
+    if isinstance(found, torch.Tensor):
+        if not isinstance(written, torch.Tensor):
+            raise SkillFileError(path, f"{where}: a tensor where the skill writes a {type(written).__name__}")
+        if found.dtype != written.dtype or found.shape != written.shape:
+            raise SkillFileError(path, f"{where}: a {found.dtype} tensor of shape {tuple(found.shape)}, expected "
+                                       f"{written.dtype} of shape {tuple(written.shape)}")
+        if (found.is_floating_point() or found.is_complex()) and not bool(torch.isfinite(found).all()):
+            raise SkillFileError(path, f"{where}: a tensor with NaN or inf entries")
+    elif isinstance(found, dict) and isinstance(written, dict):
+        for key, value in found.items():
+            if key in written:
+                check_tensors(value, written[key], path, f"{where}/{key}" if where else str(key))
+    elif isinstance(found, (list, tuple)) and isinstance(written, (list, tuple)):
+        for k, (value, other) in enumerate(zip(found, written)):
+            check_tensors(value, other, path, f"{where}[{k}]")
+
+
+def check_dimensions(skill: SkillBase, path) -> None:
+    """What a skill keeps besides its weights fits its state space (D): the demonstrations,
+    the scaling (x − c)/s (c finite of shape (D,), s finite > 0) and a finite target; the
+    same for the skill inside a latent one."""
+    for data in getattr(skill, "tasks", None) or [skill.dataset]:
+        dims = {p.shape[1] if p.ndim == 2 else -1 for p in data.positions}
+        if dims != {skill.dim}:
+            raise SkillFileError(path, f"its demonstrations have dimension(s) {sorted(dims)}, its field D={skill.dim}")
+    scaling = getattr(skill, "scaling", None)
+    if scaling is not None:
+        center, scale = np.asarray(scaling.center), float(scaling.scale)
+        if center.shape != (skill.dim,) or not np.all(np.isfinite(center)) or not (np.isfinite(scale) and scale > 0):
+            raise SkillFileError(path, f"its scaling needs a finite centre of shape ({skill.dim},) and a finite scale "
+                                       f"> 0, got shape {center.shape} and scale {scale}")
+    if not np.all(np.isfinite(skill.target)):
+        raise SkillFileError(path, f"its target {skill.target} is not finite")
+    inner = getattr(skill, "latent", None)
+    if isinstance(inner, SkillBase):
+        check_dimensions(inner, path)
 
 
 def read_skill_file(path) -> dict:
@@ -261,15 +315,20 @@ def read_skill_file(path) -> dict:
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
         raise SkillFileError(path, f"not a readable skill file (truncated, corrupt or foreign): "
                                    f"{type(exc).__name__}") from None
-    if not isinstance(d, dict) or d.get("format") != SKILL_FORMAT:
+    if not isinstance(d, dict) or not isinstance(d.get("format"), str) or d["format"] != SKILL_FORMAT:
         raise SkillFileError(path, "not an ncds-drake skill file")
-    try:
-        version = int(d.get("version", -1))
-    except (TypeError, ValueError):
-        raise SkillFileError(path, f"skill file version {d.get('version')!r} is not a number") from None
+    version = d.get("version")
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise SkillFileError(path, f"skill file version {version!r} is not a whole number (this ncds-drake reads "
+                                   f"version {SKILL_VERSION})")
     if version > SKILL_VERSION:
         raise SkillFileError(path, f"skill file version {version} is newer than this "
                                    f"ncds-drake reads ({SKILL_VERSION}); upgrade ncds-drake")
+    if version < 1:
+        raise SkillFileError(path, f"skill file version {version} does not exist (versions start at 1; this "
+                                   f"ncds-drake reads {SKILL_VERSION})")
+    if not isinstance(d.get("kind", "plain"), str):
+        raise SkillFileError(path, f"the skill kind {d['kind']!r} is not a name; this ncds-drake reads {sorted(KINDS)}")
     return d
 
 

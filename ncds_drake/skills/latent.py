@@ -13,6 +13,13 @@ until ‖z_e‖ has decayed to the tolerance r₀, as in the paper's transition 
 the demonstrations themselves. Its length is exact: ‖z_e(t)‖ = ‖z_e(0)‖ e^{−kt}.
 Nothing is projected: how far a state is from the manifold is reported
 (:meth:`LatentSkill.manifold_distance`, :meth:`LatentSkill.transition`).
+
+Queries. ``velocity`` and ``fast_query`` (what the Drake system calls) answer in float64
+numpy (``query.latent``: the encoder and the decoder's JVP in one pass, the spline
+derivatives in closed form), checked against the eager torch query in float64 when first
+used; after ``compile()`` they run the AOTInductor package of the query, cached on disk
+(``compiled``). The torch methods (``query``, ``field``, ``rollout``) stay eager and
+differentiable.
 """
 
 import copy
@@ -23,13 +30,23 @@ import torch
 
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.errors import NCDSError
+from ncds_drake.export.parity import relative_error
 from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.fields.integrate import rollout
 from ncds_drake.latent.vae import LatentVAE, VAEConfig
+from ncds_drake.query.latent import LatentQuery
 from ncds_drake.safety.riemann import DecoderVariance
-from ncds_drake.skills.base import Field, SkillBase, arrays_of, tensors_of
+from ncds_drake.skills.base import Field, SkillBase, arrays_of, finite, tensors_of
 from ncds_drake.skills.plain import Skill
 from ncds_drake.validate import as_states, positive
+
+FAST_TOLERANCE = 1e-6     # largest relative error of the numpy query against the eager float64 one
+
+
+def fast_query_error(fast, reference, x: np.ndarray) -> float:
+    """The largest relative error (``export.parity.relative_error``) of each part of ``fast(x)``
+    against ``reference(x)``, both lists of (B, ·) arrays."""
+    return max(relative_error(a, b) for a, b in zip(fast(x), reference(x)))
 
 
 class LatentSkill(SkillBase, kind="latent"):
@@ -51,11 +68,13 @@ class LatentSkill(SkillBase, kind="latent"):
         self.transition_rate = positive(transition["rate"], "transition rate k")
         self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
         self.variance = variance
-        self.compiled = None          # (Φ⁻¹, push-forward), compiled by ``compile()``
-        self.fast_latent = None       # the metric model's latent field for queries (MetricField.inference)
-        self.compile_error = None     # the compiled query's largest relative deviation, once compiled
+        self.compiled = None          # the AOTInductor query x ↦ [ẋ, u] (``compiled.CompiledQuery``), after ``compile()``
+        self.compile_error = None     # the compiled query's largest relative deviation from eager float64
+        self.fast = None              # the float64 numpy query (``query.latent.LatentQuery``), built at first use
+        self.fast_error = None        # its largest relative deviation from eager float64 on the demonstrations
         if latent.dim != vae.latent_dim:
             raise NCDSError(f"the latent skill has D={latent.dim}, the VAE's latent dimension is {vae.latent_dim}")
+        self.fast_latent = self.inference_field()
 
     @property
     def dim(self) -> int:
@@ -93,26 +112,29 @@ class LatentSkill(SkillBase, kind="latent"):
             z_dot = self.latent_field(z.contiguous())
         return torch.cat([s * z_dot, -self.transition_rate * z_e], dim=-1)
 
+    def inference_field(self):
+        """z ↦ f(z) without a graph for a metric model (``MetricField.inference``: ψ(x*) cached,
+        for the spline chart one batched reverse pass), else None."""
+        model = self.latent.model
+        if not isinstance(model, MetricField):
+            return None
+        with torch.no_grad():
+            y_star = model.flow(model.target[None].to(self.dtype))
+        centre, scale = self.latent.center, self.latent.scale
+        return lambda z: scale * model.inference((z - centre) / scale, y_star)
+
     def latent_field(self, z: torch.Tensor) -> torch.Tensor:
-        """f(z) (B, d); once ``compile()`` ran and grad is off, a metric model's field goes
-        through ``MetricField.inference`` (ψ(x*) cached, one batched reverse pass)."""
+        """f(z) (B, d); with grad off, a metric model's field goes through ``MetricField.inference``."""
         if self.fast_latent is not None and not torch.is_grad_enabled():
             return self.fast_latent(z.contiguous())
         return self.latent.field(z)
 
     def chart_coordinates(self, x: torch.Tensor) -> torch.Tensor:
-        """u = Φ⁻¹(x) = [z, z_e] for ambient states (B, D) (compiled when ``compile()`` ran)."""
-        if self.compiled is not None and not torch.is_grad_enabled():
-            return self.compiled[0](x)
+        """u = Φ⁻¹(x) = [z, z_e] for ambient states (B, D)."""
         return self.vae.chart_inverse(x)
 
     def push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
-        """ẋ = J_Φ(u) u̇, one forward-mode JVP (compiled when ``compile()`` ran)."""
-        if self.compiled is not None and not torch.is_grad_enabled():
-            return self.compiled[1](u, u_dot)
-        return self.eager_push_forward(u, u_dot)
-
-    def eager_push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
+        """ẋ = J_Φ(u) u̇, one forward-mode JVP."""
         return torch.func.jvp(self.vae.chart, (u,), (u_dot,))[1]
 
     def query(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -140,39 +162,49 @@ class LatentSkill(SkillBase, kind="latent"):
         u = rollout(velocity, self.vae.chart_inverse(x), steps, dt, method)
         return self.vae.chart(u.reshape(-1, self.dim)).reshape(u.shape)
 
-    def compile(self, tolerance: float = 1e-3) -> "LatentSkill":
-        """Compile the chart's two passes, u = Φ⁻¹(x) and the JVP of Φ, with ``torch.compile``
-        (cached on disk by torch); the latent field stays eager (for the certified ``metric``
-        model through ``MetricField.inference``: compiled, its autograd passes disagreed with
-        eager far beyond round-off, and its forward mode is slower). The compiled query is
-        checked against the eager one on the demonstrations and refused if any velocity
-        differs by more than ``tolerance`` (relative; float32 round-off alone is of order
-        1e-4). Without a C++ compiler it fails clearly."""
-        x = torch.as_tensor(np.concatenate([p[::25] for p in self.dataset.positions]), dtype=self.dtype)
-        self.compiled, self.fast_latent = None, None
-        with torch.no_grad():
-            reference = self.query(x)[0]
-        try:
-            self.compiled = (torch.compile(self.vae.chart_inverse, dynamic=False),
-                             torch.compile(self.eager_push_forward, dynamic=False))
-            model = self.latent.model
-            if isinstance(model, MetricField):
-                with torch.no_grad():
-                    y_star = model.flow(model.target[None])
-                centre, scale = self.latent.center, self.latent.scale
-                self.fast_latent = lambda z: scale * model.inference((z - centre) / scale, y_star)
+    # The fast queries: numpy by default, the compiled package after ``compile()``.
+    def fast_query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ẋ, u) (B, D) each, float64, for states x (B, D) float64: what ``velocity`` and the
+        Drake system answer with (module docstring); not differentiable."""
+        if self.compiled is not None:
+            out = self.compiled(np.ascontiguousarray(x, dtype=np.float64))
+            return out[:, :self.dim], out[:, self.dim:]
+        if self.fast is None:
+            self.fast = self.checked_fast_query()
+        return self.fast(x)
+
+    def checked_fast_query(self) -> LatentQuery:
+        """The numpy query, checked against the eager query in float64 on every 25th
+        demonstration sample; a deviation above FAST_TOLERANCE is an NCDSError (a bug)."""
+        fast, reference = LatentQuery(self), self.to(torch.float64)
+
+        def eager(x):
             with torch.no_grad():
-                fast = torch.cat([self.query(row[None])[0] for row in x])
-        except Exception as exc:  # noqa: BLE001 - no compiler, or an unsupported op: say so
-            self.compiled, self.fast_latent = None, None
-            raise NCDSError(f"torch.compile failed for this latent skill ({type(exc).__name__}: {exc}); "
-                            "run without compiling") from None
-        error = float(((fast - reference).norm(dim=-1) / reference.norm(dim=-1).clamp_min(1e-12)).max())
-        if not error <= tolerance:
-            self.compiled, self.fast_latent = None, None
-            raise NCDSError(f"the compiled query differs from the eager one by {error:.2e} (relative, "
-                            f"tolerance {tolerance:g}); run without compiling")
-        self.compile_error = error
+                return [t.numpy() for t in reference.query(torch.from_numpy(x))]
+        x = np.concatenate([p[::25] for p in self.dataset.positions])
+        error = fast_query_error(lambda x: list(fast(x)), eager, x)
+        if not error <= FAST_TOLERANCE:
+            raise NCDSError(f"the numpy query of this latent skill differs from the eager one in float64 by "
+                            f"{error:.3g} (tolerance {FAST_TOLERANCE:g}); please report it")
+        self.fast_error = error
+        return fast
+
+    def velocity(self, x, *, condition=None) -> np.ndarray:
+        """As :meth:`SkillBase.velocity`, through ``fast_query`` (float64)."""
+        self.check_no_condition(condition)
+        arr, single = as_states(x, self.dim, "state")
+        v = finite(self.fast_query(arr)[0], "the velocity")
+        return v[0] if single else v
+
+    def compile(self, tolerance: float = 1e-5, *, cache=None, progress: bool = False) -> "LatentSkill":
+        """Compile the query x ↦ (ẋ, u) with AOTInductor, or load it from the compile cache
+        (``compiled.compile_query``: minutes the first time on a machine, about a second after),
+        checked against the eager query in float64 (relative ``tolerance``, refused above it);
+        ``fast_query`` and ``velocity`` then run it. Without a C++ compiler it fails clearly."""
+        from ncds_drake.compiled import compile_query
+
+        self.compiled = compile_query(self, tolerance=tolerance, cache=cache, progress=progress)
+        self.compile_error = self.compiled.info["parity"]
         return self
 
     # Encoding, decoding, and the distance to the decoder's manifold.
@@ -219,5 +251,10 @@ class LatentSkill(SkillBase, kind="latent"):
         vae = LatentVAE(VAEConfig(**d["vae_config"]))
         vae.load_state_dict(d["vae_state"])
         variance = DecoderVariance.from_dict(d["variance"]) if "variance" in d else None
+        latent_dim = int(d["latent"]["model_config"]["dim"])
+        if variance is not None and (variance.centres.ndim != 2 or variance.centres.shape[1] != latent_dim
+                                     or len(variance.centres) == 0):
+            raise NCDSError(f"variance/centres: shape {tuple(variance.centres.shape)}, expected (K ≥ 1, {latent_dim}) "
+                            "latent codes")
         return cls(vae, Skill.from_payload(d["latent"], path), Dataset.from_arrays(arrays_of(d["dataset"])),
                    d["metadata"], d["transition"], variance)

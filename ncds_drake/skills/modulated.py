@@ -9,14 +9,24 @@ It wraps a :class:`~ncds_drake.skills.latent.LatentSkill` and a
 so the decoded motion stays on the demonstrations' region and out of the obstacles. Its
 condition is the obstacle centres o (K, P) in the skill's position coordinates (``None``:
 the field's own), so moving an obstacle is a new condition, never a change of the skill.
+
+Queries (``velocity``, ``fast_query``, the Drake system) run in float64 numpy
+(``query.safety``: S and ∇S with their JVPs in closed form), checked against the eager
+torch query in float64 when first used; after ``compile()`` they run the AOTInductor package
+of the whole modulated query, the centres an input (``compiled``). A field with the
+tangential term or a guide answers them eagerly.
 """
 
 import numpy as np
 import torch
 
+from ncds_drake.errors import NCDSError
+from ncds_drake.query.latent import LatentQuery
+from ncds_drake.query.safety import SafetyQuery
 from ncds_drake.safety.field import SafetyField
-from ncds_drake.skills.base import Field, SkillBase
-from ncds_drake.skills.latent import LatentSkill
+from ncds_drake.skills.base import Field, SkillBase, finite
+from ncds_drake.skills.latent import FAST_TOLERANCE, LatentSkill, fast_query_error
+from ncds_drake.validate import as_states
 
 
 class ModulatedSkill(SkillBase, kind="modulated"):
@@ -30,6 +40,10 @@ class ModulatedSkill(SkillBase, kind="modulated"):
         self.skill: LatentSkill = field.skill
         self.dataset = self.skill.dataset
         self.metadata = self.skill.metadata
+        self.compiled = None        # the AOTInductor query [x, o] ↦ [ẋ, u, S], after ``compile()``
+        self.compile_error = None
+        self.fast = None            # the float64 numpy query (``query.safety.SafetyQuery``), built at first use
+        self.fast_error = None
 
     @property
     def dim(self) -> int:
@@ -58,16 +72,67 @@ class ModulatedSkill(SkillBase, kind="modulated"):
                                           f.position_start, f.alphas))
 
     def bind(self, condition) -> "ModulatedSkill":
-        """The skill with its obstacles at ``condition`` (a field of its own; the skill stays conditional)."""
-        return self if condition is None else ModulatedSkill(self.field.moved(condition))
+        """The skill with its obstacles at ``condition`` (a field of its own; the skill stays
+        conditional; its fast and compiled queries are shared, the centres being their input)."""
+        if condition is None:
+            return self
+        other = ModulatedSkill(self.field.moved(condition))
+        other.fast, other.fast_error, other.compiled, other.compile_error = \
+            self.fast, self.fast_error, self.compiled, self.compile_error
+        return other
 
-    def compile(self) -> "ModulatedSkill":
-        """Compile the latent skill's chart passes and the field's S and ∇S (``torch.compile``)."""
-        if self.skill.compile_error is None:
-            self.skill.compile()
-        if self.field.compile_error is None:
-            self.field.compile()
+    def compile(self, tolerance: float = 1e-5, *, cache=None, progress: bool = False) -> "ModulatedSkill":
+        """Compile the modulated query [x, o] ↦ (ẋ, u, S) with AOTInductor, or load it from the
+        compile cache (``compiled.compile_query``), checked against the eager query in float64
+        at the field's own centres (refused above ``tolerance``); ``fast_query`` then runs it."""
+        from ncds_drake.compiled import compile_query
+
+        self.compiled = compile_query(self, tolerance=tolerance, cache=cache, progress=progress)
+        self.compile_error = self.compiled.info["parity"]
         return self
+
+    def fast_query(self, x: np.ndarray, centres=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)), float64, for states x (B, D) float64 and the
+        obstacle centres (K, P) or (K·P,) (``None``: the field's own): what ``velocity`` and the
+        Drake system answer with; eager for a field the fast paths lack (module docstring)."""
+        c = self.field.centres() if centres is None else self.field.check_centres(centres)
+        if self.compiled is not None:
+            x = np.asarray(x, dtype=np.float64)
+            out = self.compiled(np.ascontiguousarray(np.concatenate([x, np.broadcast_to(c.reshape(1, -1),
+                                                                                      (len(x), c.size))], -1)))
+            D = self.dim
+            return out[:, :D], out[:, D:2 * D], out[:, 2 * D:]
+        if self.fast is None:
+            self.fast = self.checked_fast_query()
+        if self.fast is False:
+            with torch.no_grad():
+                return tuple(t.double().numpy() for t in self.query(torch.from_numpy(x).to(self.dtype), c))
+        return self.fast(x, c)
+
+    def checked_fast_query(self):
+        """The numpy query (False where the field has parts it lacks), checked against the eager
+        query in float64 on every 25th demonstration sample; above FAST_TOLERANCE an NCDSError."""
+        fast = SafetyQuery.of(self.field, LatentQuery(self.skill))
+        if fast is None:
+            return False
+        reference, c = self.to(torch.float64), self.field.centres()
+
+        def eager(x):
+            with torch.no_grad():
+                return [t.numpy() for t in reference.query(torch.from_numpy(x), c)]
+        x = np.concatenate([p[::25] for p in self.dataset.positions])
+        error = fast_query_error(lambda x: list(fast(x, c)), eager, x)
+        if not error <= FAST_TOLERANCE:
+            raise NCDSError(f"the numpy query of this modulated skill differs from the eager one in float64 by "
+                            f"{error:.3g} (tolerance {FAST_TOLERANCE:g}); please report it")
+        self.fast_error = error
+        return fast
+
+    def velocity(self, x, *, condition=None) -> np.ndarray:
+        """As :meth:`SkillBase.velocity` (``condition``: the obstacle centres), through ``fast_query``."""
+        arr, single = as_states(x, self.dim, "state")
+        v = finite(self.fast_query(arr, condition)[0], "the velocity")
+        return v[0] if single else v
 
     def modulated(self, condition):
         """z ↦ f̂(z) at the obstacle centres ``condition`` (checked once)."""

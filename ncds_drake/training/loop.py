@@ -8,6 +8,7 @@ never reaches a skill file.
 """
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -18,6 +19,7 @@ from tqdm.auto import tqdm
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.fields.integrate import rollout
+from ncds_drake.threads import choose_threads, parameters_of, torch_threads
 
 NODE_SEGMENT = 8  # samples per Neural-ODE training segment
 
@@ -54,14 +56,15 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "patience", "subsample"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise NCDSError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
-        if not self.lr > 0:
-            raise NCDSError(f"lr must be > 0, got {self.lr}")
-        if self.max_time < 0:
-            raise NCDSError(f"max_time must be >= 0 seconds, got {self.max_time}")
-        if (self.funnel is not None and self.funnel < 0) or self.funnel_rate < 0:
-            raise NCDSError(f"funnel and funnel_rate must be >= 0, got {self.funnel} and {self.funnel_rate}")
-        if self.clip is not None and self.clip < 0:
-            raise NCDSError(f"clip must be >= 0 (0: no clipping), got {self.clip}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise NCDSError(f"lr must be a finite number > 0, got {self.lr}")
+        if not (self.max_time >= 0 and math.isfinite(self.max_time)):
+            raise NCDSError(f"max_time must be a finite number >= 0 of seconds (0: no limit), got {self.max_time}")
+        funnel = 0.0 if self.funnel is None else self.funnel
+        if not (funnel >= 0 and self.funnel_rate >= 0 and math.isfinite(funnel) and math.isfinite(self.funnel_rate)):
+            raise NCDSError(f"funnel and funnel_rate must be finite and >= 0, got {self.funnel} and {self.funnel_rate}")
+        if self.clip is not None and not (self.clip >= 0 and math.isfinite(self.clip)):
+            raise NCDSError(f"clip must be finite and >= 0 (0: no clipping), got {self.clip}")
 
 
 # What None means in a TrainConfig, per model (measured: benchmarks/bench_accuracy.py). The
@@ -112,43 +115,53 @@ def demo_segments(positions: list, times: list, length: int, stride: int):
 
 
 def fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
-    """Minimise ``batch_loss`` over minibatches of ``n`` samples; returns the loss history."""
+    """Minimise ``batch_loss`` over minibatches of ``n`` samples, on the torch threads the
+    model's size calls for (``ncds_drake.threads``); returns the loss history."""
+    choice = choose_threads(parameters_of(model), min(cfg.batch_size or n, n), "training")
+    if cfg.progress:
+        tqdm.write(str(choice))
+    with torch_threads(choice):
+        history = _fit(model, n, batch_loss, cfg)
+    return {**history, "threads": choice.threads}
+
+
+def _fit(model, n: int, batch_loss: Callable, cfg: TrainConfig) -> dict:
     generator = torch.Generator(device="cpu").manual_seed(cfg.seed)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 1e-2)
     best, best_state, stale, losses = float("inf"), None, 0, []
     start = time.perf_counter()
-    bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False, mininterval=0.5)
-    for _epoch in bar:
-        perm = torch.randperm(n, generator=generator)
-        total = 0.0
-        for idx in perm.split(cfg.batch_size):
-            try:
-                loss = batch_loss(idx)
-            except torch.linalg.LinAlgError as exc:   # e.g. a metric model's chart Jacobian gone singular
-                raise TrainingError(f"training diverged: {exc} (try a smaller --lr than {cfg.lr})") from None
-            if not torch.isfinite(loss):
-                raise TrainingError(f"training diverged: the loss became {loss.item()} "
-                                    f"(try a smaller --lr than {cfg.lr})")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.clip:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-            opt.step()
-            total += loss.item() * len(idx)
-        epoch_loss = total / n
-        losses.append(epoch_loss)
-        sched.step()
-        bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
-        improved = best == float("inf") or epoch_loss < best - cfg.min_delta * abs(best)  # negative losses too (−ELBO)
-        if improved:
-            best, stale = epoch_loss, 0
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        else:
-            stale += 1
-        if stale >= cfg.patience or (cfg.max_time and time.perf_counter() - start > cfg.max_time):
-            break
-    bar.close()
+    # A with-block: an error or an interrupt clears the bar before its one line is printed.
+    with tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False, mininterval=0.5) as bar:
+        for _epoch in bar:
+            perm = torch.randperm(n, generator=generator)
+            total = 0.0
+            for idx in perm.split(cfg.batch_size):
+                try:
+                    loss = batch_loss(idx)
+                except torch.linalg.LinAlgError as exc:   # e.g. a metric model's chart Jacobian gone singular
+                    raise TrainingError(f"training diverged: {exc} (try a smaller --lr than {cfg.lr})") from None
+                if not torch.isfinite(loss):
+                    raise TrainingError(f"training diverged: the loss became {loss.item()} "
+                                        f"(try a smaller --lr than {cfg.lr})")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.clip:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
+                opt.step()
+                total += loss.item() * len(idx)
+            epoch_loss = total / n
+            losses.append(epoch_loss)
+            sched.step()
+            bar.set_postfix(loss=f"{epoch_loss:.3e}", lr=f"{opt.param_groups[0]['lr']:.1e}", refresh=False)
+            improved = best == float("inf") or epoch_loss < best - cfg.min_delta * abs(best)  # negative losses too (−ELBO)
+            if improved:
+                best, stale = epoch_loss, 0
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                stale += 1
+            if stale >= cfg.patience or (cfg.max_time and time.perf_counter() - start > cfg.max_time):
+                break
     if best_state is None:
         raise TrainingError("training produced no finite loss")
     model.load_state_dict(best_state)

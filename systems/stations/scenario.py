@@ -72,7 +72,12 @@ class Sphere:
 @dataclass
 class Planar:
     """A 2-D skill drawn on the table: its demos' box scaled to ``width`` and centred at
-    ``centre`` (world xy), turned by ``yaw``, the TCP ``height`` above the table."""
+    ``centre`` (world xy), turned by ``yaw``, the TCP ``height`` above the table.
+
+    ``fit``: true fits the demos' box to ``width``; false takes the skill's xy as metres
+    about ``centre`` (where ``ncds-drake record`` recorded them); left out, a skill in
+    units "m" is placed as recorded and any other is fitted.
+    """
 
     width: float = 0.15               # m
     centre: list[float] = field(default_factory=lambda: [0.45, 0.0])
@@ -80,6 +85,7 @@ class Planar:
     height: float = 0.03              # m
     obstacles: list[Cylinder] = field(default_factory=list)
     reactivity: float = 1.0           # the modulation's ρ
+    fit: bool | None = None
 
 
 @dataclass
@@ -120,20 +126,47 @@ class Vision:
 
 
 @dataclass
+class Lcm:
+    """The LCM link of ``hardware: lcm`` to a Franka driver (drake-franka-driver, run with
+    ``--control_mode=torque``, or the stand-in ``ncds-drake sim-driver``).
+
+    ``url`` empty: LCM's default (``LCM_DEFAULT_URL``, else udpm://239.255.76.67:7667?ttl=0),
+    as the driver's own default. ``gravity``: "subtract" puts τ − τ_g(q) on the wire (FCI adds
+    gravity itself; the driver's default), "include" the whole τ (for a driver run with
+    ``--remove_gravity_compensation=true``). The link fails when no status came within
+    ``start_timeout`` or the first puts an arm joint more than ``start_tolerance`` from the
+    start posture, and stops commanding for good after ``stale_timeout`` without a status.
+    """
+
+    url: str = ""
+    status_channel: str = "PANDA_STATUS"
+    command_channel: str = "PANDA_COMMAND"
+    start_timeout: float = 5.0        # s
+    stale_timeout: float = 0.05       # s
+    start_tolerance: float = 0.1      # rad, per arm joint
+    gravity: str = "subtract"
+
+
+@dataclass
 class Scenario:
-    """Everything a simulation needs besides the skill (module docstring)."""
+    """Everything a simulation needs besides the skill (module docstring). ``hardware``:
+    "sim" simulates the Panda; "lcm" drives a real one (or the stand-in driver) over ``lcm``."""
 
     name: str = "draw_lasa"
     duration: float = 10.0            # simulated seconds
     time_step: float = 1e-3           # plant step: 1 kHz
     field_rate: float = 200.0         # update rate of a plain or conditional skill [Hz]
     latent_field_rate: float = 100.0  # update rate of a latent or modulated skill [Hz]
-    compile: bool = True              # torch.compile a latent skill's query
+    # A latent skill's query: False, the float64 numpy query (no start-up); True, its AOTInductor
+    # package from the compile cache (minutes the first time on a machine, then seconds to load).
+    compile: bool = False
     start_demo: int = 0               # start at this demonstration's first sample …
     start_offset: list[float] = field(default_factory=list)   # … plus this (skill units; empty: none)
     space: Union[Planar, Pose, Joint] = field(default_factory=Planar)
     push: Push = field(default_factory=Push)
     vision: Vision | None = None
+    hardware: str = "sim"
+    lcm: Lcm = field(default_factory=Lcm)
 
     def __post_init__(self):
         check_scenario(self)
@@ -194,6 +227,32 @@ def check_scenario(s: Scenario) -> None:
         for name in ("position", "swap_position"):
             if not 0 <= getattr(v, name) <= 2:
                 raise NCDSError(f"scenario {s.name!r}: vision.{name} must be 0, 1 or 2, got {getattr(v, name)}")
+    check_lcm(s)
+
+
+def check_lcm(s: Scenario) -> None:
+    """The ``hardware`` choice and the ``lcm`` block (class Lcm)."""
+    if s.hardware not in ("sim", "lcm"):
+        raise NCDSError(f"scenario {s.name!r}: hardware must be 'sim' or 'lcm', got {s.hardware!r}")
+    link = s.lcm
+    for name in ("start_timeout", "stale_timeout", "start_tolerance"):
+        value = getattr(link, name)
+        if not (np.isfinite(value) and value > 0):
+            raise NCDSError(f"scenario {s.name!r}: lcm.{name} must be a positive number, got {value!r}")
+    if link.url and "://" not in link.url:
+        raise NCDSError(f"scenario {s.name!r}: lcm.url must be an LCM URL like udpm://239.255.76.67:7667?ttl=0 or "
+                        f"memq://, or empty for LCM's default; got {link.url!r}")
+    for name in ("status_channel", "command_channel"):
+        if not getattr(link, name).strip():
+            raise NCDSError(f"scenario {s.name!r}: lcm.{name} must name a channel")
+    if link.status_channel == link.command_channel:
+        raise NCDSError(f"scenario {s.name!r}: lcm.status_channel and lcm.command_channel must differ, both are "
+                        f"{link.status_channel!r}")
+    if link.gravity not in ("subtract", "include"):
+        raise NCDSError(f"scenario {s.name!r}: lcm.gravity must be 'subtract' (the wire carries τ − τ_g, FCI adds "
+                        f"gravity) or 'include', got {link.gravity!r}")
+    if s.hardware == "lcm" and s.vision is not None:
+        raise NCDSError(f"scenario {s.name!r}: hardware 'lcm' has no camera; a vision scenario runs simulated")
 
 
 def scenario_names() -> list[str]:

@@ -5,7 +5,9 @@ It builds the station (``station.build_station``), adds the skill chain
 measures what the scenario is about (``results``): final errors, the paper's "DTWD" of the
 TCP path against the demonstration, clearances, the image's task, the real-time factor.
 With Meshcat (``meshcat=True`` or a replay ``html`` file) the run is recorded and the
-standalone replay written.
+standalone replay written. A scenario with ``hardware: lcm`` runs the same chain on the
+station over LCM (``lcm_station``): against the in-process stand-in driver on memq://,
+else paced to the wall clock against the driver on its URL.
 """
 
 import time
@@ -22,10 +24,13 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.skills.base import load_skill
 from ncds_drake.systems.stations import results
 from ncds_drake.systems.stations.chain import Chain, add_skill_chain, field_rate
+from ncds_drake.systems.stations.lcm_station import advance_paced, build_lcm_station, link_report, measured_run
 from ncds_drake.systems.stations.safety_map import SafetyMapView, SafetyVisual
 from ncds_drake.systems.stations.scenario import Joint, Planar, load_scenario
+from ncds_drake.systems.stations.sim_driver import advance_lockstep
 from ncds_drake.systems.stations.station import Station, build_station
 from ncds_drake.systems.stations.visualization import draw_paths, draw_planar, draw_trace, save_replay
+from ncds_drake.threads import choose_threads, parameters_of, torch_threads
 
 LOG_PERIOD = 0.01          # s: the loggers' sampling period
 REPO = Path(__file__).resolve().parents[2]
@@ -59,7 +64,10 @@ def build_run(scenario, skill, meshcat=None, drop=None) -> Run:
     if scenario.vision is not None and drop is None and scenario.vision.drop_skill:
         drop = load_skill(resolve(scenario.vision.drop_skill))
     builder = DiagramBuilder()
-    station = build_station(scenario, skill, meshcat)
+    if scenario.hardware == "lcm":
+        station = build_lcm_station(scenario, skill, meshcat)
+    else:
+        station = build_station(scenario, skill, meshcat)
     builder.AddSystem(station.diagram)
     chain = add_skill_chain(builder, station, skill, drop)
     run = Run(None, station, chain)
@@ -103,6 +111,11 @@ def draw(builder, run: Run, meshcat) -> SafetyMapView | None:
     return view
 
 
+def simulation_threads(run: Run):
+    """The torch threads a run's skill is queried on: one state per query (``ncds_drake.threads``)."""
+    return choose_threads(parameters_of(run.skill), 1, "simulation")
+
+
 def advance(run: Run, duration: float):
     """Simulate ``run`` for ``duration`` seconds from its start configuration; returns
     (context, wall seconds). A failure inside the run (a NaN, a state inside an obstacle)
@@ -117,13 +130,28 @@ def advance(run: Run, duration: float):
     meshcat = run.station.meshcat
     if meshcat is not None:
         meshcat.StartRecording(frames_per_second=32.0)
+    threads = simulation_threads(run)
     start = time.perf_counter()
     try:
-        simulator.Initialize()
-        simulator.AdvanceTo(duration)
+        with torch_threads(threads):
+            simulator.Initialize()
+            simulator.AdvanceTo(duration)
     except RuntimeError as exc:
         raise NCDSError(f"simulation stopped at t={context.get_time():.3f} s: {exc}") from None
     return context, time.perf_counter() - start
+
+
+def advance_hardware(run: Run, duration: float):
+    """``advance`` for a run over LCM: against the in-process stand-in driver on memq://,
+    else paced to the wall clock against the driver on the scenario's URL."""
+    if not (np.isfinite(duration) and duration > 0):
+        raise NCDSError(f"duration must be a positive number of seconds, got {duration}")
+    if run.station.meshcat is not None:
+        run.station.meshcat.StartRecording(frames_per_second=32.0)
+    with torch_threads(simulation_threads(run)):
+        if run.station.lcm.get_lcm_url().startswith("memq://"):
+            return advance_lockstep(run, duration)
+        return advance_paced(run, duration)
 
 
 def publish_replay(run: Run, times, positions, latent_path=None, html=None) -> dict:
@@ -144,8 +172,14 @@ def run_scenario(run: Run, duration: float | None = None, html=None, png=None) -
     """Simulate a built run and measure it (``results.measure``); ``png``: also save a safety
     region's latent map with the latent trajectory."""
     duration = float(run.station.scenario.duration if duration is None else duration)
-    context, wall = advance(run, duration)
-    result = results.measure(run, context, duration, wall)
+    if run.station.scenario.hardware == "lcm":
+        context, wall = advance_hardware(run, duration)
+        result = results.measure(measured_run(run, context), context, duration, wall)
+        result.update(link_report(run.station, context))
+    else:
+        context, wall = advance(run, duration)
+        result = results.measure(run, context, duration, wall)
+    result["torch_threads"] = simulation_threads(run).threads
     if png is not None and run.station.spheres is not None:
         result["png"] = str(results.safety_png(run, png, result))
     latent = np.asarray(result["latent_path"]) if "latent_path" in result else None

@@ -13,7 +13,9 @@ safety region's moving spheres) and returns a :class:`Station`. Its ``diagram`` 
 The skill places the scene (a planar skill's box on the table, an obstacle on its
 demonstration) and gives the start, by inverse kinematics to the TCP pose of its start
 state. A user adds ``station.diagram`` to a builder and wires a controller to its ports, as
-``chain.add_skill_chain`` does.
+``chain.add_skill_chain`` does. Without a skill (``skill=None``, for recording
+demonstrations) the skill coordinates are metres about the space's centre and the TCP
+starts there (the arm's home posture in a joint space).
 """
 
 from dataclasses import dataclass, field
@@ -24,7 +26,7 @@ from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction, DiscreteContactApproximation
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
@@ -73,7 +75,7 @@ class Station:
     scenario: Scenario
     skill_map: object              # TableMap (planar), PoseMap (pose) or None (joint)
     x_start: np.ndarray            # the skill state the run starts at
-    start_demo: int                # the demo the start comes from (or is nearest to)
+    start_demo: int                # the demo the start comes from (or is nearest to); -1 without a skill
     q0: np.ndarray                 # the plant's start positions (9)
     cylinders: list = field(default_factory=list)   # (xy [m], radius, height, margin) on the table
     spheres: Spheres | None = None
@@ -150,12 +152,38 @@ def start_state(scenario: Scenario, skill, rng: np.random.Generator | None = Non
     return x, k
 
 
+def home_state(scenario: Scenario) -> np.ndarray:
+    """Where a station without a skill starts: the space's centre (the hand pointing down),
+    or the arm's home posture in a joint space."""
+    sp = scenario.space
+    return np.array(HOME_Q[:N_ARM]) if isinstance(sp, Joint) else np.zeros(2 if isinstance(sp, Planar) else 6)
+
+
+def table_map_for(space: Planar, skill) -> TableMap:
+    """Where a planar skill lives on the table (``Planar.fit``): its demos' box fitted to
+    ``width``, or its xy as metres about ``centre`` (also without a skill: a recording's)."""
+    fit = space.fit if space.fit is not None else skill is not None and skill.units != "m"
+    if skill is None or not fit:
+        return TableMap(scale=1.0, origin=(float(space.centre[0]), float(space.centre[1])), yaw=space.yaw,
+                        height=space.height)
+    return TableMap.centred(*skill.dataset.bounds(), centre_W=space.centre, width=space.width, yaw=space.yaw,
+                            height=space.height)
+
+
+def demo_for_placement(scenario: Scenario, skill, k: int, what: str) -> np.ndarray:
+    """Demo ``k``, on which ``what`` is placed; without a skill there is none to place it on."""
+    if skill is None:
+        raise NCDSError(f"scenario {scenario.name!r}: {what} is placed on a demonstration (on_demo); without a "
+                        "skill give it world coordinates (xy, or centre)")
+    return skill.dataset.positions[k]
+
+
 def cylinders_on_table(scenario: Scenario, skill, table_map: TableMap) -> list:
     """World (xy, radius, height, margin) of each of the planar space's cylinders."""
-    demo = skill.dataset.positions[scenario.start_demo]
     out = []
-    for spec in scenario.space.obstacles:
+    for k, spec in enumerate(scenario.space.obstacles):
         if spec.on_demo >= 0:
+            demo = demo_for_placement(scenario, skill, scenario.start_demo, f"obstacle {k}")
             xy = table_map.to_world(demo[int(round(min(spec.on_demo, 1.0) * (len(demo) - 1)))])[:2]
         else:
             xy = np.asarray(spec.xy, dtype=float)
@@ -166,9 +194,14 @@ def cylinders_on_table(scenario: Scenario, skill, table_map: TableMap) -> list:
 def safety_spheres(scenario: Scenario, skill, centre_W) -> Spheres:
     """The pose space's spheres in the world, with their schedule."""
     obstacles = scenario.space.obstacles
-    demo = skill.dataset.positions[0]
-    centres = np.array([o.centre if o.centre else demo[min(int(o.on_demo * len(demo)), len(demo) - 1), :3]
-                        + np.asarray(centre_W) for o in obstacles], dtype=np.float64)
+    centres = []
+    for k, o in enumerate(obstacles):
+        if o.centre:
+            centres.append(o.centre)
+            continue
+        demo = demo_for_placement(scenario, skill, 0, f"obstacle {k}")
+        centres.append(demo[min(int(o.on_demo * len(demo)), len(demo) - 1), :3] + np.asarray(centre_W))
+    centres = np.array(centres, dtype=np.float64)
     times = [step[0] for step in obstacles[0].schedule] if obstacles else []
     schedule = [(t, np.array([o.schedule[i][1:] for o in obstacles], dtype=np.float64)) for i, t in enumerate(times)]
     return Spheres(centres, np.array([o.radius for o in obstacles]), np.array([o.weight for o in obstacles]),
@@ -178,8 +211,9 @@ def safety_spheres(scenario: Scenario, skill, centre_W) -> Spheres:
 def check_spheres_clear(spheres: Spheres, skill, x_start, centre_W) -> None:
     """Refuse a sphere that covers the target (at any scheduled time) or, at t = 0, the start."""
     c = np.asarray(centre_W)
-    for when, centres, checks in [("at t=0", spheres.centres, [("target", skill.target), ("start", x_start)])] + \
-            [(f"at t={t:g} s", where, [("target", skill.target)]) for t, where in spheres.schedule]:
+    target = [("target", skill.target)] if skill is not None else []
+    for when, centres, checks in [("at t=0", spheres.centres, target + [("start", x_start)])] + \
+            [(f"at t={t:g} s", where, target) for t, where in spheres.schedule]:
         for k, (o, r) in enumerate(zip(centres, spheres.radii)):
             for what, x in checks:
                 p = np.asarray(x)[:3] + c
@@ -204,24 +238,30 @@ def sphere_source(spheres: Spheres):
 
 def build_station(scenario, skill, meshcat=None) -> Station:
     """The Station of ``scenario`` (a Scenario, a bundled name or a YAML path) placed for
-    ``skill`` (module docstring). Raises NCDSError on a skill the scenario cannot run, a
-    start out of reach or an obstacle covering the start or the target."""
+    ``skill``, or for none (module docstring). Raises NCDSError on a skill the scenario
+    cannot run, a start out of reach or an obstacle covering the start or the target."""
     scenario = load_scenario(scenario)
-    check_skill_for(scenario, skill)
     sp, vision = scenario.space, scenario.vision
     rng = np.random.default_rng(vision.seed) if vision is not None else None
     variation = sample_variation(rng, vision.position) if vision is not None else None
-    x_start, start_demo = start_state(scenario, skill, rng)
+    if skill is None:
+        x_start, start_demo = home_state(scenario), -1
+    else:
+        check_skill_for(scenario, skill)
+        x_start, start_demo = start_state(scenario, skill, rng)
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=scenario.time_step)
+    # TAMSI, not SAP: the closed fingers rest on their joint limit, which SAP solves as a
+    # constraint at every step (3× the step's cost); no scenario has contact, and the runs
+    # land where they did (benchmarks/bench_profile.py --baseline).
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
     parser = Parser(plant)
     add_panda(plant, parser)
     add_table(plant, parser)
     cylinders, spheres = [], None
     if isinstance(sp, Planar):
-        skill_map = TableMap.centred(*skill.dataset.bounds(), centre_W=sp.centre, width=sp.width, yaw=sp.yaw,
-                                     height=sp.height)
+        skill_map = table_map_for(sp, skill)
         cylinders = cylinders_on_table(scenario, skill, skill_map)
         for k, (xy, r, h, _m) in enumerate(cylinders):
             X_WO = RigidTransform([xy[0], xy[1], skill_map.table_z + h / 2])
