@@ -49,6 +49,17 @@ def fast_query_error(fast, reference, x: np.ndarray) -> float:
     return max(relative_error(a, b) for a, b in zip(fast(x), reference(x)))
 
 
+def checked_fast_error(fast, reference, dataset, kind: str) -> float:
+    """``fast_query_error`` on every 25th demonstration sample; above FAST_TOLERANCE an NCDSError
+    (a bug in the fast path of a ``kind`` skill)."""
+    x = np.concatenate([p[::25] for p in dataset.positions])
+    error = fast_query_error(fast, reference, x)
+    if not error <= FAST_TOLERANCE:
+        raise NCDSError(f"the numpy query of this {kind} skill differs from the eager one in float64 by "
+                        f"{error:.3g} (tolerance {FAST_TOLERANCE:g}); please report it")
+    return error
+
+
 class LatentSkill(SkillBase, kind="latent"):
     """ẋ = J_Φ(u) u̇ of a latent NCDS, in the ambient dataset's units (see module docstring).
 
@@ -181,12 +192,7 @@ class LatentSkill(SkillBase, kind="latent"):
         def eager(x):
             with torch.no_grad():
                 return [t.numpy() for t in reference.query(torch.from_numpy(x))]
-        x = np.concatenate([p[::25] for p in self.dataset.positions])
-        error = fast_query_error(lambda x: list(fast(x)), eager, x)
-        if not error <= FAST_TOLERANCE:
-            raise NCDSError(f"the numpy query of this latent skill differs from the eager one in float64 by "
-                            f"{error:.3g} (tolerance {FAST_TOLERANCE:g}); please report it")
-        self.fast_error = error
+        self.fast_error = checked_fast_error(lambda x: list(fast(x)), eager, self.dataset, "latent")
         return fast
 
     def velocity(self, x, *, condition=None) -> np.ndarray:

@@ -20,12 +20,11 @@ tangential term or a guide answers them eagerly.
 import numpy as np
 import torch
 
-from ncds_drake.errors import NCDSError
 from ncds_drake.query.latent import LatentQuery
 from ncds_drake.query.safety import SafetyQuery
 from ncds_drake.safety.field import SafetyField
 from ncds_drake.skills.base import Field, SkillBase, finite
-from ncds_drake.skills.latent import FAST_TOLERANCE, LatentSkill, fast_query_error
+from ncds_drake.skills.latent import LatentSkill, checked_fast_error
 from ncds_drake.validate import as_states
 
 
@@ -120,12 +119,7 @@ class ModulatedSkill(SkillBase, kind="modulated"):
         def eager(x):
             with torch.no_grad():
                 return [t.numpy() for t in reference.query(torch.from_numpy(x), c)]
-        x = np.concatenate([p[::25] for p in self.dataset.positions])
-        error = fast_query_error(lambda x: list(fast(x, c)), eager, x)
-        if not error <= FAST_TOLERANCE:
-            raise NCDSError(f"the numpy query of this modulated skill differs from the eager one in float64 by "
-                            f"{error:.3g} (tolerance {FAST_TOLERANCE:g}); please report it")
-        self.fast_error = error
+        self.fast_error = checked_fast_error(lambda x: list(fast(x, c)), eager, self.dataset, "modulated")
         return fast
 
     def velocity(self, x, *, condition=None) -> np.ndarray:
