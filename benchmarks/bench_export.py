@@ -14,7 +14,10 @@ small budget (query time depends on the architecture, not on the training) and c
 - the exported package from Python (`load_exported(path).velocity(x)`, with its input checks,
   and the bare `loader.run`);
 - the exported package from C++ (`examples/exported_field.cpp`, built here with g++ against
-  the torch wheel's libtorch), what a real-time controller calls.
+  the torch wheel's libtorch), what a real-time controller calls;
+- for the 2-D default skill, the dependency-free C++ header (`ncds-drake export SKILL --out
+  field.hpp`) called from `examples/field_source.cpp`, built with g++ -O2 and with
+  -O3 -march=native (a controller built for its own machine).
 
 For the choice of format, the 2-D skill is also exported with its matrix products left to
 BLAS and, through the same traceable form, to ONNX (torch's TorchScript-based exporter) run
@@ -33,12 +36,14 @@ import torch
 from _common import table, write_report
 
 from ncds_drake.data import load_dataset
+from ncds_drake.errors import NCDSError
 from ncds_drake.experiments.timing import per_call_ms
 from ncds_drake.export import export_skill
 from ncds_drake.export.compile import compile_package
 from ncds_drake.export.graph import field_module
 from ncds_drake.export.package import ExportedField, describe
 from ncds_drake.export.parity import parity_states, relative_error
+from ncds_drake.export.source import check_exportable, export_source
 from ncds_drake.skills import load_skill
 from ncds_drake.training.latent import train_latent_skill
 from ncds_drake.training.loop import TrainConfig
@@ -82,6 +87,27 @@ def cpp_ms(binary: Path | None, package: Path) -> float | None:
     return float(run.stdout.split("one query ")[1].split()[0]) / 1e3
 
 
+def source_ms(skill, folder: Path) -> dict:
+    """The C++ header's one query (the example's median of 2000), by compiler flags; {} if the
+    skill has no source export or g++ fails."""
+    try:
+        check_exportable(skill)
+    except NCDSError:
+        return {}
+    export_source(skill, folder / "field.hpp")
+    times = {}
+    for flags in ("-O2", "-O3 -march=native"):
+        binary = folder / "field_source"
+        build = subprocess.run(["g++", "-std=c++17", *flags.split(), f"-I{folder}",
+                                str(ROOT / "examples" / "field_source.cpp"), "-o", str(binary)],
+                               capture_output=True, text=True, timeout=600)
+        if build.returncode != 0:
+            return {}
+        run = subprocess.run([str(binary), "0"], capture_output=True, text=True, timeout=600)
+        times[flags] = float(run.stdout.split("one query: median ")[1].split()[0])
+    return times
+
+
 def measure(name: str, skill, folder: Path, binary, repeats: int) -> dict:
     """Export ``skill`` and time one query every way (module docstring)."""
     started = time.perf_counter()
@@ -94,7 +120,8 @@ def measure(name: str, skill, folder: Path, binary, repeats: int) -> dict:
             "python_ms": per_call_ms(lambda: skill.velocity(x), max(20, repeats // 10)),
             "exported_python_ms": per_call_ms(lambda: exported.velocity(x), repeats),
             "exported_run_ms": per_call_ms(lambda: exported.loader.run([xt]), repeats),
-            "exported_cpp_ms": cpp_ms(binary, exported.path), "export_seconds": seconds,
+            "exported_cpp_ms": cpp_ms(binary, exported.path), "source_cpp_ms": source_ms(skill, folder),
+            "export_seconds": seconds,
             "parity_at_export": float(exported.metadata["parity"]),
             "parity_fresh_states": relative_error(exported.velocity(states),
                                                   skill.to(torch.float64).velocity(states)),
@@ -139,14 +166,17 @@ def fmt(ms) -> str:
 def report(rows: list[dict], blas: float, onnx: dict, cpp_note: str) -> str:
     lines = []
     for r in rows:
-        best = r["exported_cpp_ms"] if r["exported_cpp_ms"] is not None else r["exported_run_ms"]
+        options = [t for t in (r["exported_cpp_ms"], *r["source_cpp_ms"].values()) if t is not None]
+        best = min(options) if options else r["exported_run_ms"]
         target = TARGET_MS[r["kind"]]
+        source = " / ".join(fmt(t) for t in r["source_cpp_ms"].values()) or "(no source export)"
         lines.append([f"{r['skill']} ({r['kind']}, {r['model']})", r["dim"], fmt(r["python_ms"]),
-                      fmt(r["exported_python_ms"]), fmt(r["exported_run_ms"]), fmt(r["exported_cpp_ms"]),
+                      fmt(r["exported_python_ms"]), fmt(r["exported_run_ms"]), fmt(r["exported_cpp_ms"]), source,
                       f"≤ {target}", "met" if best <= target else f"MISSED ({best / target:.1f}×)",
                       f"{r['parity_fresh_states']:.1e}", f"{r['export_seconds']:.0f}"])
     body = table(["skill", "D", "Python `skill.velocity` [ms]", "exported, Python `velocity` [ms]",
-                  "exported, bare `loader.run` [ms]", "exported, C++ [ms]", "target", "",
+                  "exported, bare `loader.run` [ms]", "exported, C++ [ms]",
+                  "C++ header, -O2 / -O3 -march=native [ms]", "target", "",
                   "parity (1000 fresh states)", "export [s]"], lines)
     two = rows[0]
     choice = [["AOTInductor, products as fused loops (the export)", fmt(two["exported_run_ms"]), ""],
@@ -160,7 +190,10 @@ def report(rows: list[dict], blas: float, onnx: dict, cpp_note: str) -> str:
              f"(C++ too, over 2000 calls). The parity column is against the skill in float64 "
              f"(`skill.to(torch.float64).velocity`); the skills' own Python paths differ from it by "
              f"{rows[0]['float32_python_vs_float64']:.1e} (2-D: float32 weights) and "
-             f"{rows[-1]['float32_python_vs_float64']:.1e} (latent: its float64 numpy query)."]
+             f"{rows[-1]['float32_python_vs_float64']:.1e} (latent: its float64 numpy query). The C++ header "
+             f"is the default model written out (`ncds_drake/export/source.py`): no libtorch, no allocation; it "
+             f"covers plain metric-coupling skills, so the latent row has none. The target column takes the "
+             f"fastest C++ way."]
     if cpp_note:
         notes.append(f"The C++ example did not build here ({cpp_note}), so no C++ column.")
     return body + "\n\n" + "\n".join(notes)

@@ -12,6 +12,10 @@ Each row: the median of single-state calls after a warm-up, and the numpy query'
 relative error against the eager query in float64 on demonstration samples (what
 `fast_query` is checked against when first used).
 
+The 2-D row also has its compiled query (`compile: true`): the default model's field as a
+native library (`Skill.compile`, ``compiled.native``), built into a fresh cache and loaded
+again, timed through `skill.velocity`.
+
 `--compiled` also builds the AOTInductor package of `pose.skill`'s query into a fresh cache
 (minutes) and loads it a second time, as a second `simulate` with `compile: true` does: the
 start-up a compile cache saves, and the compiled query's time.
@@ -80,6 +84,25 @@ def measure(name: str, skill, repeats: int) -> dict:
             "fast_ms": per_call_ms(lambda: fast(x), repeats), "fast_error": fast_error(skill)}
 
 
+def native_row(skill, repeats: int) -> dict:
+    """The default 2-D skill compiled (``Skill.compile``: its native library) into a fresh cache:
+    the build, a load from the cache, one query through ``velocity``, parity against eager float64."""
+    from ncds_drake.compiled import Cache
+
+    x = skill.dataset.positions[0][len(skill.dataset.positions[0]) // 3][None]
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        skill.compile(cache=Cache(Path(folder)))
+        cold = time.perf_counter() - start
+        start = time.perf_counter()
+        again = load_skill(SKILLS / "angle.skill").compile(cache=Cache(Path(folder)))
+        warm = time.perf_counter() - start
+        row = {"native_build_seconds": cold, "native_load_seconds": warm, "compiled_ms": per_call_ms(
+            lambda: again.velocity(x), repeats), "compiled_error": fast_error(again)}
+    skill.compiled = None
+    return row
+
+
 def compiled_start_up(repeats: int) -> dict:
     """pose.skill's AOTInductor query: built into a fresh cache, then loaded from it."""
     from ncds_drake.compiled import Cache, compile_query
@@ -111,16 +134,28 @@ def main():
     p.add_argument("--compiled", action="store_true", help="also build and reload pose.skill's AOTInductor query")
     a = p.parse_args()
     torch.set_num_threads(1)
-    rows = [measure(name, skill, a.repeats) for name, skill in skills()]
-    body = table(["skill", "kind", "D", "eager torch query [ms] (before)", "numpy float64 query [ms] (now)",
-                  "speed-up", "target", "numpy vs eager float64 (relative)"],
+    rows = []
+    for name, skill in skills():
+        rows.append(measure(name, skill, a.repeats))
+        if name == "angle.skill":
+            rows[-1].update(native_row(skill, 10 * a.repeats))
+    body = table(["skill", "kind", "D", "eager torch query [ms] (before)", "numpy float64 query [ms] (default)",
+                  "compiled query [ms] (`compile: true`)", "speed-up", "target", "vs eager float64 (relative)"],
                  [[r["skill"], r["kind"], r["dim"], f"{r['eager_ms']:.3f}", f"{r['fast_ms']:.3f}",
-                   f"{r['eager_ms'] / r['fast_ms']:.1f}×", verdict(r["skill"], r["fast_ms"]),
-                   f"{r['fast_error']:.1e}"] for r in rows])
+                   f"{r['compiled_ms']:.4f}" if "compiled_ms" in r else "",
+                   f"{r['eager_ms'] / min(r['fast_ms'], r.get('compiled_ms', np.inf)):.1f}×",
+                   verdict(r["skill"], min(r["fast_ms"], r.get("compiled_ms", np.inf))),
+                   f"{r['fast_error']:.1e}" + (f" / {r['compiled_error']:.1e}" if "compiled_error" in r else "")]
+                  for r in rows])
+    native = rows[0]
     body += ("\n\nOne torch thread; each time the median of single-state calls after a warm-up. `eager` is "
              "`skill.query` (a plain skill's `skill.field`) under `torch.no_grad` in the skill's float32, what the "
              "Drake systems called before; `numpy` is `fast_query` (the 2-D default skill's `velocity`), what they "
-             "call now.")
+             "call now. The compiled 2-D query is `Skill.compile()`: the default model's field as a native library "
+             f"(the C++ of `ncds-drake export --out field.hpp`, built with -O3 -march=native in "
+             f"{native['native_build_seconds']:.1f} s into an empty cache, loaded from it in "
+             f"{native['native_load_seconds']:.2f} s with its parity check), called through `skill.velocity` "
+             "(input checks included). The speed-up and the target take the faster path.")
     raw = {"rows": rows}
     if a.compiled:
         c = compiled_start_up(a.repeats)

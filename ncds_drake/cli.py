@@ -328,6 +328,8 @@ def cmd_simulate(a) -> int:
         if path:
             check_output_file(path, example)
     scenario = load_scenario(a.scenario)
+    if a.on_fault:
+        scenario = dataclasses.replace(scenario, on_fault=a.on_fault)
     vision_options = {k: v for k, v in (("position", a.position), ("seed", a.seed), ("hold", a.hold)) if v is not None}
     if scenario.vision is not None and vision_options:
         scenario = dataclasses.replace(scenario, vision=dataclasses.replace(scenario.vision, **vision_options))
@@ -350,6 +352,9 @@ def print_run(r: dict) -> None:
     threads = f", {r['torch_threads']} torch thread{'s' if r['torch_threads'] > 1 else ''}" if "torch_threads" in r else ""
     print(f"{r['scenario']}: {r['duration']:.1f} s simulated in {r['wall_seconds']:.1f} s "
           f"(real-time factor {r['real_time_factor']:.2f}; the {r['kind']} skill at {r['field_rate_hz']:g} Hz{threads})")
+    if r.get("faults"):
+        print("  SAFE STOP (a bad input; zero velocity, damping-only torques): "
+              + ", ".join(f"{name} at {t:.3f} s" for name, t in r["faults"].items()))
     if "final_error_mm" in r:
         print(f"  final error {r['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
               f"(paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
@@ -424,8 +429,17 @@ def cmd_sim_driver(a) -> int:
 
 def cmd_export(a) -> int:
     from ncds_drake.export import export_skill
+    from ncds_drake.export.parity import STATES
+    from ncds_drake.export.source import SOURCE_SUFFIXES, export_source
     from ncds_drake.skills import load_skill
 
+    if Path(a.out).suffix in SOURCE_SUFFIXES:
+        skill = load_skill(a.skill)
+        check_output_file(a.out, "field.hpp")
+        error = export_source(skill, a.out, tolerance=a.tolerance, seed=a.seed)
+        print(f"exported the {skill.kind} skill {a.skill} (D={skill.dim}, {skill.units}) -> {a.out}: C++17 header, "
+              f"no dependencies, float64; parity {error:.3e} (relative, {STATES} states, compiled and run here)")
+        return 0
     exported = export_skill(load_skill(a.skill), a.out, tolerance=a.tolerance, seed=a.seed, progress=not a.quiet)
     m = exported.metadata
     print(f"exported the {m['kind']} skill {a.skill} ({m['model']}, D={m['dim']}, {m['units']}) -> {a.out}: "
@@ -638,6 +652,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="vision scenarios: seed of the scene variation and start")
     s.add_argument("--hold", choices=["first", "live"],
                    help="vision scenarios: condition on the first image (the paper's) or on every frame")
+    s.add_argument("--on-fault", choices=["raise", "stop"],
+                   help="a NaN, inf or over-limit input: end the run with the error (raise), or send the safe stop "
+                        "(zero velocity, damping-only torques) and report when (stop); default: the scenario's "
+                        "on_fault (stop with hardware: lcm, else raise)")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")
@@ -681,9 +699,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--bandwidth", type=float, help="h in latent units (default 0.15 × the codes' box diagonal)")
     v.set_defaults(func=cmd_variance)
 
-    ex = sub.add_parser("export", help="compile a skill's velocity field for a C++ real-time controller (.pt2)")
+    ex = sub.add_parser("export", help="a skill's velocity field for a C++ real-time controller (.pt2 or .hpp)")
     ex.add_argument("skill", help="a plain or latent skill file")
-    ex.add_argument("--out", required=True, help="the .pt2 package to write (only written if its parity check passes)")
+    ex.add_argument("--out", required=True,
+                    help="FILE.pt2: an AOTInductor package (libtorch loads it; plain and latent skills); FILE.hpp: "
+                         "a dependency-free C++17 header (the default metric-coupling plain skill); either is written "
+                         "only if its parity check passes")
     ex.add_argument("--tolerance", type=float, default=TOLERANCE,
                     help="largest relative error against the skill on 1000 random states (default %(default)g)")
     ex.add_argument("--seed", type=int, default=0, help="seed of the parity states")

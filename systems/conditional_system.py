@@ -35,6 +35,7 @@ class ConditionalSkillSystem(SkillSystem):
         output_ports:
         - velocity
         - update_seconds
+        - fault
         - task_probabilities
         - equilibrium
 
@@ -47,13 +48,13 @@ class ConditionalSkillSystem(SkillSystem):
     target the field goes to.
     """
 
-    def __init__(self, skill, rate: float = 30.0, hold: str = "first"):
+    def __init__(self, skill, rate: float = 30.0, hold: str = "first", on_fault: str = "raise"):
         if skill.kind not in ("conditional", "conditional-latent"):
             raise NCDSError(f"ConditionalSkillSystem needs a task-conditional skill, got a {skill.kind} skill; "
                             "use skill_system(skill) for any kind")
         if hold not in HOLDS:
             raise NCDSError(f"hold must be one of {HOLDS}, got {hold!r}")
-        super().__init__(skill, rate)
+        super().__init__(skill, rate, on_fault)
         self.hold = hold
         cc = skill.condition_config
         self._kind = cc.kind

@@ -28,8 +28,9 @@ The law, with E the controlled frame (``panda_tcp`` by default) and everything i
 
 Torques are clipped to the actuators' effort limits. Clipping is never silent: the
 ``saturated`` output is 1.0 on every evaluation where some actuator was clipped (log it
-with a VectorLogSink to count saturated steps). NaN or inf on any input raises
-``RuntimeError`` naming the port.
+with a VectorLogSink to count saturated steps). NaN or inf on any input, or a desired twist
+beyond Franka's Cartesian speed limits, raises ``RuntimeError`` naming the port, or with
+``on_fault="stop"`` sends the safe stop and sets ``fault`` (``ncds_drake.systems.fault``).
 
 The mass matrix used for Λ and J̄ is the arm block of the plant's (it includes the
 reflected rotor inertia of the drives and treats the PD-held fingers as locked). Near a
@@ -91,6 +92,9 @@ class ImpedanceGains:
         return np.where(stiffness > 0, stiffness, reference)
 
 
+#: |ω| and |v| components of a desired twist beyond these are a fault [rad/s, m/s]: Franka's
+#: Cartesian speed limits (2.5 rad/s rotation, 1.7 m/s translation).
+CARTESIAN_SPEED_LIMIT = np.repeat([2.5, 1.7], 3)
 FLOOR = 1e-9   # eigenvalues of Λ⁻¹ below FLOOR · the largest are raised to it
 
 
@@ -122,13 +126,16 @@ class CartesianImpedanceController(TorqueCommandSystem):
       * ``torque``: actuation for ``plant.get_actuation_input_port()``
         (``plant.num_actuated_dofs()``), clipped to the effort limits.
       * ``saturated``: [1.0] if any actuator was clipped on this evaluation, else [0.0].
+      * ``fault``: [1.0] if an input was bad (NaN or inf; a desired twist component beyond
+        ``CARTESIAN_SPEED_LIMIT``) and ``on_fault="stop"`` sent the safe stop
+        (``ncds_drake.systems.fault``); with ``"raise"`` such an input raises ``RuntimeError``.
 
-    Both outputs depend on the input ports only, so the controller adds no algebraic loop.
+    The outputs depend on the input ports only, so the controller adds no algebraic loop.
     ``plant`` must be finalized; the controller keeps its own plant context.
     """
 
     def __init__(self, plant, frame_name: str = TCP_FRAME, gains: ImpedanceGains = ImpedanceGains(),
-                 q_nominal=HOME_Q):
+                 q_nominal=HOME_Q, on_fault: str = "raise"):
         super().__init__()
         if not plant.is_finalized():
             raise ValueError("CartesianImpedanceController needs a finalized plant")
@@ -177,7 +184,8 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._pose_port = self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", 6)
-        self._declare_command(plant, [self._state_port, self._pose_port, self._velocity_port], "impedance command")
+        self._declare_command(plant, self._state_port, [self._pose_port, self._velocity_port], "impedance command",
+                              on_fault, bounds={"desired_velocity": CARTESIAN_SPEED_LIMIT})
 
     @property
     def gains(self) -> ImpedanceGains:
@@ -214,12 +222,10 @@ class CartesianImpedanceController(TorqueCommandSystem):
         w = self._two_zeta / np.sqrt(mu) * np.dot(SQ_T, V_err) - np.dot(SQ_T, null) / mu
         return np.dot(SQ_T.T, w)
 
-    def _tau(self, context) -> np.ndarray:
+    def _tau(self, context, x: np.ndarray) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
-        x = self._finite_input(self._state_port, self._state_port.Eval(context))
         X_WE_des = self._pose_port.Eval(context)
-        self._finite_input(self._pose_port, X_WE_des.GetAsMatrix4())
-        V_WE_des = self._finite_input(self._velocity_port, self._velocity_port.Eval(context))
+        V_WE_des = self._velocity_port.Eval(context)
 
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]

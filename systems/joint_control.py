@@ -14,7 +14,9 @@ joint-space skill's velocity field q̇_des = f(q)):
 
 Torques are clipped to the actuators' effort limits. Clipping is never silent: the
 ``saturated`` output is 1.0 on every evaluation where some actuator was clipped. NaN or
-inf on any input raises ``RuntimeError`` naming the port; bad gains or construction
+inf on any input, or a desired velocity beyond the joints' velocity limits, raises
+``RuntimeError`` naming the port, or with ``on_fault="stop"`` sends the safe stop and sets
+``fault`` (``ncds_drake.systems.fault``); bad gains or construction
 arguments raise ``NCDSError``.
 """
 
@@ -69,16 +71,19 @@ class JointVelocityController(TorqueCommandSystem):
         output_ports:
         - torque
         - saturated
+        - fault
 
     ``plant_state`` is the plant's [q; v]; ``desired_velocity`` (7) the arm's q̇_des in
     rad/s (the skill's output). ``torque`` goes to ``plant.get_actuation_input_port()``
     (``plant.num_actuated_dofs()``: arm and fingers), clipped to the effort limits;
-    ``saturated`` is [1.0] if any actuator was clipped, else [0.0]. Both outputs depend on
-    the inputs only (no algebraic loop with a discrete plant). ``plant`` must be finalized;
-    the controller keeps its own plant context.
+    ``saturated`` is [1.0] if any actuator was clipped, else [0.0]; ``fault`` is [1.0] when
+    an input was bad (NaN or inf, a desired joint velocity beyond the plant's velocity
+    limits) and ``on_fault="stop"`` sent the safe stop (``ncds_drake.systems.fault``). The
+    outputs depend on the inputs only (no algebraic loop with a discrete plant). ``plant``
+    must be finalized; the controller keeps its own plant context.
     """
 
-    def __init__(self, plant, gains: JointVelocityGains = JointVelocityGains(), q_fingers=None):
+    def __init__(self, plant, gains: JointVelocityGains = JointVelocityGains(), q_fingers=None, on_fault: str = "raise"):
         super().__init__()
         if not plant.is_finalized():
             raise NCDSError("JointVelocityController needs a finalized plant")
@@ -104,16 +109,16 @@ class JointVelocityController(TorqueCommandSystem):
         nx = plant.num_positions() + plant.num_velocities()
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", len(ARM_JOINTS))
-        self._declare_command(plant, [self._state_port, self._velocity_port], "inverse-dynamics command")
+        self._declare_command(plant, self._state_port, [self._velocity_port], "inverse-dynamics command", on_fault,
+                              bounds={"desired_velocity": plant.GetVelocityUpperLimits()[self._arm_v]})
 
     @property
     def gains(self) -> JointVelocityGains:
         return self._gains
 
-    def _tau(self, context) -> np.ndarray:
+    def _tau(self, context, x: np.ndarray) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
-        x = self._finite_input(self._state_port, self._state_port.Eval(context))
-        v_des = self._finite_input(self._velocity_port, self._velocity_port.Eval(context))
+        v_des = self._velocity_port.Eval(context)
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]
 

@@ -17,6 +17,7 @@ class LatentSkillSystem(SkillSystem):
         output_ports:
         - velocity
         - update_seconds
+        - fault
         - latent_state
         - manifold_distance
 
@@ -32,11 +33,11 @@ class LatentSkillSystem(SkillSystem):
 
     numpy_state = True
 
-    def __init__(self, skill, rate: float = 100.0, compile: bool = False):
+    def __init__(self, skill, rate: float = 100.0, compile: bool = False, on_fault: str = "raise"):
         if not skill.is_latent or skill.is_conditional:
             raise NCDSError(f"LatentSkillSystem needs an unconditional latent skill, got a {skill.kind} skill; "
                             "use skill_system(skill) for any kind")
-        super().__init__(skill, rate)
+        super().__init__(skill, rate, on_fault)
         if compile and skill.compiled is None:
             skill.compile(progress=True)
         self._latent = self.DeclareDiscreteState(skill.latent_dim)

@@ -1,10 +1,12 @@
 """The modulation x̂̇ = G(x) f(x) (paper eq. modulation) as a Drake LeafSystem."""
 
+import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.safety.modulation import as_obstacles, modulate
+from ncds_drake.systems.fault import checked_mode, fault_error, port_problem
 from ncds_drake.validate import positive, positive_int
 
 
@@ -20,6 +22,7 @@ class ModulationSystem(LeafSystem):
         - obstacles
         output_ports:
         - velocity
+        - fault
 
     - ``state`` (D): the measured state x.
     - ``velocity`` (D): the nominal velocity f(x), e.g. a skill's field.
@@ -29,12 +32,14 @@ class ModulationSystem(LeafSystem):
       the constructor is used.
     - output ``velocity`` (D): G(x) f(x), see :func:`ncds_drake.modulation.modulate`.
 
-    A state inside an obstacle raises ``RuntimeError`` with the message of the
-    :class:`~ncds_drake.errors.NCDSError`, which stops a simulation there.
+    A state inside an obstacle, or NaN or inf on an input, raises ``RuntimeError`` with the
+    reason, which stops a simulation there (``on_fault="raise"``), or sends a zero velocity
+    with ``fault`` = [1.0] (``"stop"``, ``ncds_drake.systems.fault``).
     """
 
-    def __init__(self, obstacles, dim: int, reactivity: float = 1.0):
+    def __init__(self, obstacles, dim: int, reactivity: float = 1.0, on_fault: str = "raise"):
         super().__init__()
+        self.on_fault = checked_mode(on_fault)
         self._dim = positive_int(dim, "dim")
         self._reactivity = positive(reactivity, "reactivity")
         self._obstacles = self._checked(obstacles)
@@ -42,7 +47,16 @@ class ModulationSystem(LeafSystem):
         self._velocity = self.DeclareVectorInputPort("velocity", self._dim)
         self._obstacles_port = self.DeclareAbstractInputPort(
             "obstacles", AbstractValue.Make(list(self._obstacles)))
-        self.DeclareVectorOutputPort("velocity", self._dim, self._calc_velocity)
+        self._result = self.DeclareCacheEntry(
+            "modulated velocity, fault flag",
+            ValueProducer(allocate=AbstractValue.Make((np.zeros(self._dim), False)).Clone, calc=self._calc),
+            {self.all_input_ports_ticket()})
+        self.DeclareVectorOutputPort("velocity", self._dim,
+                                     lambda context, out: out.SetFromVector(self._result.Eval(context)[0]),
+                                     prerequisites_of_calc={self._result.ticket()})
+        self.DeclareVectorOutputPort("fault", 1,
+                                     lambda context, out: out.SetAtIndex(0, float(self._result.Eval(context)[1])),
+                                     prerequisites_of_calc={self._result.ticket()})
 
     @property
     def obstacles(self) -> list:
@@ -62,12 +76,16 @@ class ModulationSystem(LeafSystem):
         try:
             return self._checked(self._obstacles_port.Eval(context))
         except NCDSError as exc:
-            raise RuntimeError(f"ModulationSystem input port 'obstacles': {exc}") from exc
+            raise NCDSError(f"input port 'obstacles': {exc}") from None
 
-    def _calc_velocity(self, context: Context, output: BasicVector):
-        x = self._state.Eval(context)
-        f = self._velocity.Eval(context)
+    def _calc(self, context: Context, value):
         try:
-            output.SetFromVector(modulate(self._current_obstacles(context), x, f, self._reactivity))
+            x, f = self._state.Eval(context), self._velocity.Eval(context)
+            problem = port_problem(self._state, x) or port_problem(self._velocity, f)
+            if problem is not None:
+                raise NCDSError(problem)
+            value.set_value((modulate(self._current_obstacles(context), x, f, self._reactivity), False))
         except NCDSError as exc:
-            raise RuntimeError(f"ModulationSystem: {exc}") from exc
+            if self.on_fault == "raise":
+                raise fault_error(self, context, str(exc)) from None
+            value.set_value((np.zeros(self._dim), True))

@@ -19,6 +19,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.safety.field import SafetyField
+from ncds_drake.systems.fault import checked_mode, fault_error, port_problem
 from ncds_drake.systems.skill_base import SkillSystem, state_tensor
 
 
@@ -34,6 +35,7 @@ class ModulatedSkillSystem(SkillSystem):
         output_ports:
         - velocity
         - update_seconds
+        - fault
         - latent_state
         - safety
         - manifold_distance
@@ -50,11 +52,11 @@ class ModulatedSkillSystem(SkillSystem):
 
     numpy_state = True
 
-    def __init__(self, skill, rate: float = 100.0, compile: bool = False):
+    def __init__(self, skill, rate: float = 100.0, compile: bool = False, on_fault: str = "raise"):
         if skill.kind != "modulated":
             raise NCDSError(f"ModulatedSkillSystem needs a modulated skill (a latent skill and its safety field), "
                             f"got a {skill.kind} skill; use skill_system(skill) for any kind")
-        super().__init__(skill, rate)
+        super().__init__(skill, rate, on_fault)
         if compile and skill.compiled is None:
             skill.compile(progress=True)
         self._obstacles = self.DeclareVectorInputPort("obstacles", skill.obstacle_size)
@@ -87,6 +89,7 @@ class RiemannianModulationSystem(LeafSystem):
         output_ports:
         - modulated_velocity
         - safety
+        - fault
 
     ``latent_state`` (d) is z, ``latent_velocity`` (d) the latent field's f(z) (or any
     latent velocity to be made safe), ``obstacles`` (P·K, P = 3 for pose skills)
@@ -94,11 +97,14 @@ class RiemannianModulationSystem(LeafSystem):
     relative to c_W), stacked. ``modulated_velocity`` (d) is f̂ = G_O (G_D f + β g) and
     ``safety`` (2) is [S_D, S_O], the data and obstacle guards (unsafe below ρ). Both are
     direct feedthrough, computed once per input change (one cache entry); ``field`` needs
-    one α per obstacle (its default).
+    one α per obstacle (its default). NaN or inf on an input, or a result that is not finite,
+    raises ``RuntimeError`` (``on_fault="raise"``), or sends f̂ = 0 and S = 0 (unsafe) with
+    ``fault`` = [1.0] (``"stop"``, ``ncds_drake.systems.fault``).
     """
 
-    def __init__(self, field: SafetyField):
+    def __init__(self, field: SafetyField, on_fault: str = "raise"):
         super().__init__()
+        self.on_fault = checked_mode(on_fault)
         if not isinstance(field, SafetyField):
             raise NCDSError(f"RiemannianModulationSystem needs a SafetyField, got {type(field).__name__}")
         self.field = field
@@ -107,26 +113,36 @@ class RiemannianModulationSystem(LeafSystem):
         self._f = self.DeclareVectorInputPort("latent_velocity", d)
         self._o = self.DeclareVectorInputPort("obstacles", len(field.obstacles) * field.position_dim)
         self._cache = self.DeclareCacheEntry(
-            "modulated velocity and guards", ValueProducer(allocate=AbstractValue.Make(np.zeros(d + 2)).Clone,
+            "modulated velocity, guards, fault", ValueProducer(allocate=AbstractValue.Make(np.zeros(d + 3)).Clone,
                                                            calc=self._calc),
             {self._z.ticket(), self._f.ticket(), self._o.ticket()})
         self.DeclareVectorOutputPort("modulated_velocity", d,
                                      lambda context, out: out.SetFromVector(self._cache.Eval(context)[:d]),
                                      prerequisites_of_calc={self._cache.ticket()})
-        self.DeclareVectorOutputPort("safety", 2, lambda context, out: out.SetFromVector(self._cache.Eval(context)[d:]),
+        self.DeclareVectorOutputPort("safety", 2,
+                                     lambda context, out: out.SetFromVector(self._cache.Eval(context)[d:d + 2]),
+                                     prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("fault", 1, lambda context, out: out.SetAtIndex(0, self._cache.Eval(context)[-1]),
                                      prerequisites_of_calc={self._cache.ticket()})
 
     def _calc(self, context, value):
         d = self.field.skill.latent_dim
         try:
+            problem = next(filter(None, (port_problem(port, port.Eval(context)) for port in (self._z, self._f, self._o))),
+                           None)
+            if problem is not None:
+                raise NCDSError(problem)
             dtype = self.field.skill.dtype
             z = state_tensor(self._z.Eval(context), d, dtype)
             f = state_tensor(self._f.Eval(context), d, dtype)
             with torch.no_grad():
                 f_hat, S = self.field.modulate(z, f, np.asarray(self._o.Eval(context), dtype=np.float64))
-            out = np.concatenate([f_hat[0].double().numpy(), S[0].double().numpy()])
+            out = np.concatenate([f_hat[0].double().numpy(), S[0].double().numpy(), [0.0]])
             if not np.all(np.isfinite(out)):
                 raise NCDSError("the modulated velocity is not finite")
         except NCDSError as exc:
-            raise RuntimeError(f"RiemannianModulationSystem at t={context.get_time():.3f} s: {exc}") from None
+            if self.on_fault == "raise":
+                raise fault_error(self, context, str(exc)) from None
+            out = np.zeros(d + 3)
+            out[-1] = 1.0
         value.set_value(out)

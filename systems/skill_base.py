@@ -6,16 +6,20 @@ held between updates (zero-order hold), plus ``condition`` (a vector, or an
 ``ImageRgba8U``) and ``obstacles`` inputs where the skill has them. Everything a system
 remembers between updates is discrete state in the Context, so two Simulators over one
 skill object never interfere. ``update_seconds`` (1) is the wall time of the last update.
-A state or result that is not finite stops the simulation with an error naming the time.
+A vector input or a result that is not finite, or a query's error, stops the simulation
+with an error naming the time (``on_fault="raise"``), or latches the safe stop: a zero
+``velocity`` and ``fault`` (1) = 1.0 until the Context is reset (``"stop"``,
+``ncds_drake.systems.fault``).
 """
 
 import time
 
 import numpy as np
 import torch
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, PortDataType
 
 from ncds_drake.errors import NCDSError
+from ncds_drake.systems.fault import checked_mode, fault_error, port_problem, report_stop
 from ncds_drake.validate import as_states
 
 #: Default update rates [Hz] by skill kind (a latent query costs milliseconds).
@@ -46,25 +50,42 @@ class SkillSystem(LeafSystem):
 
     numpy_state = False
 
-    def __init__(self, skill, rate: float):
+    def __init__(self, skill, rate: float, on_fault: str = "raise"):
         super().__init__()
         self.skill, self.rate = skill, checked_rate(rate)
+        self.on_fault = checked_mode(on_fault)
         self._state = self.DeclareVectorInputPort("state", skill.dim)
         self._velocity = self.DeclareDiscreteState(skill.dim)
         self._seconds = self.DeclareDiscreteState(1)
+        self._fault = self.DeclareDiscreteState(1)
 
     def declare_updates(self) -> None:
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / self.rate, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
         self.DeclareStateOutputPort("velocity", self._velocity)
         self.DeclareStateOutputPort("update_seconds", self._seconds)
+        self.DeclareStateOutputPort("fault", self._fault)
 
     def query(self, context, x: torch.Tensor) -> dict:
         raise NotImplementedError
 
+    def _input_problem(self, context) -> str | None:
+        for i in range(self.num_input_ports()):
+            port = self.get_input_port(i)
+            if port.get_data_type() == PortDataType.kVectorValued and port.HasValue(context):
+                problem = port_problem(port, port.Eval(context))
+                if problem is not None:
+                    return problem
+        return None
+
     def _update(self, context, discrete_state):
+        if context.get_discrete_state(self._fault).GetAtIndex(0) > 0:
+            return                                  # latched: the velocity stays zero
         start = time.perf_counter()
         try:
+            problem = self._input_problem(context)
+            if problem is not None:
+                raise NCDSError(problem)
             measured = self._state.Eval(context)
             if self.numpy_state:
                 x = as_states(measured, self.skill.dim, "state")[0]
@@ -74,7 +95,12 @@ class SkillSystem(LeafSystem):
             if not all(np.all(np.isfinite(v)) for v in values.values()):
                 raise NCDSError("the skill's output is not finite")
         except NCDSError as exc:
-            raise RuntimeError(f"{type(self).__name__} at t={context.get_time():.3f} s: {exc}") from None
+            if self.on_fault == "raise":
+                raise fault_error(self, context, str(exc)) from None
+            report_stop(self, context, str(exc))
+            discrete_state.get_mutable_vector(self._velocity).SetZero()
+            discrete_state.get_mutable_vector(self._fault).SetAtIndex(0, 1.0)
+            return
         for index, value in values.items():
             discrete_state.get_mutable_vector(index).SetFromVector(value)
         discrete_state.get_mutable_vector(self._seconds).SetAtIndex(0, time.perf_counter() - start)

@@ -9,7 +9,8 @@ from ncds_drake.systems.safety_system import ModulatedSkillSystem
 from ncds_drake.systems.skill_base import DEFAULT_RATE, SkillSystem
 
 
-def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False) -> SkillSystem:
+def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False,
+                 on_fault: str = "raise") -> SkillSystem:
     """The Drake system of a skill of any kind: input ``state``, output ``velocity``.
 
     Arguments:
@@ -18,7 +19,10 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
             ``DEFAULT_RATE``).
         hold: A conditional skill's condition: encoded at t = 0 only (``first``, the
             paper's) or every update (``live``).
-        compile: Put a latent or modulated skill's query through ``torch.compile``.
+        compile: Run a latent or modulated skill's query from its AOTInductor package, a
+            plain default skill's from its native library (``Skill.compile``).
+        on_fault: A bad input or result raises (``"raise"``) or latches the safe stop, a
+            zero velocity and ``fault`` = 1.0 (``"stop"``; ``ncds_drake.systems.fault``).
 
     Returns:
         A ``VelocityFieldSystem`` (plain), ``LatentSkillSystem`` (latent; also
@@ -31,9 +35,9 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
                         f"got {type(skill).__name__}")
     rate = DEFAULT_RATE[skill.kind] if rate is None else rate
     if skill.kind == "modulated":
-        return ModulatedSkillSystem(skill, rate, compile=compile)
+        return ModulatedSkillSystem(skill, rate, compile=compile, on_fault=on_fault)
     if skill.is_conditional:
-        return ConditionalSkillSystem(skill, rate, hold)
+        return ConditionalSkillSystem(skill, rate, hold, on_fault=on_fault)
     if skill.is_latent:
-        return LatentSkillSystem(skill, rate, compile=compile)
-    return VelocityFieldSystem(skill, rate)
+        return LatentSkillSystem(skill, rate, compile=compile, on_fault=on_fault)
+    return VelocityFieldSystem(skill, rate, on_fault=on_fault, compile=compile)

@@ -1,11 +1,12 @@
 """What the Panda's torque controllers share: the finger PD, effort-limit clipping that is
-never silent (a ``saturated`` output), and NaN checks on every input port."""
-
-import math
+never silent (a ``saturated`` output), and the safe stop on a bad input (``fault``)."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from ncds_drake.systems.fault import STOP_DAMPING, checked_mode, fault_error, not_finite, port_problem
 
 
 def index_of(indices) -> slice | np.ndarray:
@@ -27,46 +28,79 @@ def selected_rows(B: np.ndarray) -> np.ndarray | None:
 
 class TorqueCommandSystem(LeafSystem):
     """Base of the controllers: a subclass computes τ (all generalized forces) in
-    ``_tau(context)`` and calls ``_declare_command`` once its input ports exist. The clipped
-    actuation goes to ``torque``; ``saturated`` is 1.0 whenever some actuator was clipped."""
+    ``_tau(context, x)`` from the plant state x and calls ``_declare_command`` once its input
+    ports exist. The clipped actuation goes to ``torque``; ``saturated`` is 1.0 whenever some
+    actuator was clipped; ``fault`` is 1.0 when an input was bad and ``on_fault="stop"`` sent
+    the safe stop instead (``ncds_drake.systems.fault``: τ_g(q) − D_stop q̇, zero torque when
+    the plant state is bad; with ``"raise"`` a bad input raises ``RuntimeError``).
 
-    def _declare_command(self, plant, ports: list, description: str) -> None:
+    The subclass sets ``_plant``, ``_plant_context``, ``_nq``, ``_nv``, ``_arm_v``,
+    ``_finger_v`` and ``_gains`` (with ``finger_damping``) before ``_declare_command``.
+    """
+
+    def _declare_command(self, plant, state_port, ports: list, description: str, on_fault: str,
+                         bounds: dict | None = None) -> None:
+        self.on_fault = checked_mode(on_fault)
         self._B = plant.MakeActuationMatrix()  # nv × nu selection matrix
         rows = selected_rows(self._B)
         self._actuated = index_of(rows) if rows is not None else None
         self._effort_limit = np.array([plant.get_joint_actuator(index).effort_limit()
                                        for index in plant.GetJointActuatorIndices()])
         self._lower_limit = -self._effort_limit
+        self._state_port_checked = state_port
+        self._checked_ports = [(port, (bounds or {}).get(port.get_name())) for port in [state_port, *ports]]
         nu = plant.num_actuated_dofs()
-        inputs = {self.input_port_ticket(port.get_index()) for port in ports}
+        inputs = {self.input_port_ticket(port.get_index()) for port in [state_port, *ports]}
         self._command = self.DeclareCacheEntry(
-            f"{description} (clipped torque, saturated flag)",
-            ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(nu), False)), calc=self._CalcCommand),
+            f"{description} (clipped torque, saturated flag, fault flag)",
+            ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(nu), False, False)), calc=self._CalcCommand),
             prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort("torque", nu, self._CalcTorque, prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort("saturated", 1, self._CalcSaturated, prerequisites_of_calc=inputs)
-
-    def _finite_input(self, port, value):
-        # A finite sum is the cheap test (one reduction); only a sum that is not finite (a NaN,
-        # an inf, or an overflow of large finite values) needs the entrywise check.
-        if not math.isfinite(value.sum()) and not np.all(np.isfinite(value)):
-            raise RuntimeError(f"{type(self).__name__}: input port '{port.get_name()}' holds NaN or inf: "
-                               f"{np.array2string(np.asarray(value), precision=4)}")
-        return value
+        self.DeclareVectorOutputPort("fault", 1, self._CalcFault, prerequisites_of_calc=inputs)
 
     @staticmethod
     def finger_torque(q, v, tau_g, finger_q, finger_v, q_nominal, stiffness: float, damping: float):
         """PD holding the fingers at their nominal opening, plus their gravity compensation."""
         return stiffness * (q_nominal - q[finger_q]) - damping * v[finger_v] + tau_g[finger_v]
 
+    def _input_problem(self, context) -> str | None:
+        for port, bound in self._checked_ports:
+            value = port.Eval(context)
+            if isinstance(value, RigidTransform):
+                value = value.GetAsMatrix4()
+            problem = port_problem(port, value, bound)
+            if problem is not None:
+                return problem
+        return None
+
+    def _stop_tau(self, x: np.ndarray) -> np.ndarray:
+        """The safe stop: gravity compensation and joint damping only (zero for a bad state)."""
+        tau = np.zeros(self._nv)
+        if not_finite(x):
+            return tau
+        self._plant.SetPositionsAndVelocities(self._plant_context, x)
+        tau_g = -self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        v = x[self._nq:]
+        tau[self._arm_v] = tau_g[self._arm_v] - STOP_DAMPING * v[self._arm_v]
+        tau[self._finger_v] = tau_g[self._finger_v] - self._gains.finger_damping * v[self._finger_v]
+        return tau
+
     def _CalcCommand(self, context, value):
-        tau = self._tau(context)
+        x = self._state_port_checked.Eval(context)
+        problem = self._input_problem(context)
+        if problem is not None and self.on_fault == "raise":
+            raise fault_error(self, context, problem)
+        tau = self._tau(context, x) if problem is None else self._stop_tau(x)
         u = tau[self._actuated] if self._actuated is not None else self._B.T @ tau
         u_clipped = u.clip(self._lower_limit, self._effort_limit)
-        value.set_value((u_clipped, bool((u_clipped != u).any())))
+        value.set_value((u_clipped, bool((u_clipped != u).any()), problem is not None))
 
     def _CalcTorque(self, context, output: BasicVector):
         output.SetFromVector(self._command.Eval(context)[0])
 
     def _CalcSaturated(self, context, output: BasicVector):
         output.SetAtIndex(0, 1.0 if self._command.Eval(context)[1] else 0.0)
+
+    def _CalcFault(self, context, output: BasicVector):
+        output.SetAtIndex(0, 1.0 if self._command.Eval(context)[2] else 0.0)

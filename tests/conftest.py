@@ -9,7 +9,7 @@ import torch
 
 from ncds_drake.data import load_dataset, load_lasa
 from ncds_drake.data.conditional import lasa_shape_conditioning
-from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.config import FieldConfig, default_config
 from ncds_drake.safety.field import SafetyField
 from ncds_drake.safety.riemann import GaussianObstacle
 from ncds_drake.skills import ModulatedSkill, load_skill
@@ -39,6 +39,27 @@ def line_skill(line_data):
 @pytest.fixture(scope="session")
 def line_skill_file(line_skill, tmp_path_factory):
     return line_skill.save(tmp_path_factory.mktemp("skills") / "line.skill")
+
+
+@pytest.fixture(scope="session")
+def tiny_default():
+    """A fresh default (metric, coupling chart) 2-D skill with a small chart (2 layers of 16),
+    briefly trained on Angle: what the export tests compile."""
+    data = load_lasa("Angle")
+    return train_skill(data, default_config(data, chart_layers=2, chart_width=16), TrainConfig(**SMALL_TRAIN))
+
+
+def cli_export(skill, folder: Path, name: str, *options: str) -> tuple[Path, Path, int, str]:
+    """``skill`` saved in ``folder`` and exported through the command line to ``folder / name``:
+    (skill file, export, exit code, what it printed)."""
+    import contextlib
+    import io
+
+    from ncds_drake.cli import main
+    skill_file, printed = skill.save(folder / "tiny.skill"), io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["export", str(skill_file), "--out", str(folder / name), *options])
+    return skill_file, folder / name, code, printed.getvalue()
 
 
 @pytest.fixture(scope="session")

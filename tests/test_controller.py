@@ -128,9 +128,10 @@ def test_port_names_sizes_and_feedthrough(plant):
     assert isinstance(controller.GetInputPort("desired_pose").Allocate().get_value(), RigidTransform)
     assert controller.GetOutputPort("torque").size() == plant.num_actuated_dofs() == 9
     assert controller.GetOutputPort("saturated").size() == 1
-    assert controller.num_input_ports() == 3 and controller.num_output_ports() == 2
+    assert controller.GetOutputPort("fault").size() == 1
+    assert controller.num_input_ports() == 3 and controller.num_output_ports() == 3
     # Outputs depend on the inputs (and nothing else): feedthrough from each, no state.
-    for output in ("torque", "saturated"):
+    for output in ("torque", "saturated", "fault"):
         for name in ("plant_state", "desired_pose", "desired_velocity"):
             assert controller.HasDirectFeedthrough(controller.GetInputPort(name).get_index(),
                                                    controller.GetOutputPort(output).get_index())

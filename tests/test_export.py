@@ -1,9 +1,7 @@
 """Export for a real-time controller: AOTInductor packages of real skills, checked against the
 skills on 1000 random states, and every bad file and unsupported kind refused clearly."""
 
-import contextlib
 import dataclasses
-import io
 import json
 import subprocess
 import sys
@@ -12,10 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import SKILLS, SMALL_TRAIN
+from conftest import SKILLS, SMALL_TRAIN, cli_export
 
 from ncds_drake.cli import main
-from ncds_drake.data import load_lasa
 from ncds_drake.errors import NCDSError
 from ncds_drake.export import FORMAT, VERSION, ExportFileError, export_skill, load_exported
 from ncds_drake.export.graph import field_module, solve
@@ -36,21 +33,14 @@ STEPS = 600    # RK4 steps of the examples' integration
 
 
 @pytest.fixture(scope="module")
-def tiny():
-    """A fresh default (metric, coupling chart) 2-D skill with a small chart, briefly trained."""
-    data = load_lasa("Angle")
-    return train_skill(data, default_config(data, chart_layers=2, chart_width=16), TrainConfig(**SMALL_TRAIN))
+def tiny(tiny_default):
+    return tiny_default
 
 
 @pytest.fixture(scope="module")
 def tiny_export(tiny, tmp_path_factory):
     """The tiny skill exported through the command line: (skill file, package, exit code, stdout)."""
-    folder = tmp_path_factory.mktemp("export")
-    skill_file = tiny.save(folder / "tiny.skill")
-    out, printed = folder / "tiny.pt2", io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        code = main(["export", str(skill_file), "--out", str(out), "--quiet"])
-    return skill_file, out, code, printed.getvalue()
+    return cli_export(tiny, tmp_path_factory.mktemp("export"), "tiny.pt2", "--quiet")
 
 
 def check_parity(exported, skill, seed: int = 1) -> float:

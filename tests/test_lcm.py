@@ -23,11 +23,11 @@ from ncds_drake.cli import main
 from ncds_drake.errors import NCDSError
 from ncds_drake.skills import load_skill
 from ncds_drake.systems import load_scenario, simulate
+from ncds_drake.systems.fault import STOP_DAMPING
 from ncds_drake.systems.stations.lcm_station import build_lcm_station, open_lcm, raise_if_stopped
 from ncds_drake.systems.stations.scenario import Lcm
 from ncds_drake.systems.stations.sim_driver import (
     EXPIRE_SEC,
-    FALLBACK_DAMPING,
     Lockstep,
     build_sim_driver,
     command_stats,
@@ -190,7 +190,7 @@ def test_the_stand_in_drops_an_expired_command_for_gravity_compensation_and_damp
     plant = d.world.plant
     plant_context = plant.GetMyContextFromRoot(context)
     v = plant.GetVelocities(plant_context)[:7]
-    expected = -plant.CalcGravityGeneralizedForces(plant_context)[:7] - np.asarray(FALLBACK_DAMPING) * v
+    expected = -plant.CalcGravityGeneralizedForces(plant_context)[:7] - STOP_DAMPING * v
     np.testing.assert_allclose(d.torque.GetOutputPort("actuation").Eval(torque_context)[:7], expected, atol=1e-9)
     assert np.linalg.norm(v) > 1e-3                      # it was moving, and the damping slows it
     simulator.AdvanceTo(last + 0.6)

@@ -435,7 +435,7 @@ def test_system_ports():
     assert system.GetInputPort("state").size() == 3
     assert system.GetInputPort("velocity").size() == 3
     assert system.GetInputPort("obstacles").get_data_type() == PortDataType.kAbstractValued
-    assert system.num_output_ports() == 1
+    assert [system.get_output_port(i).get_name() for i in range(system.num_output_ports())] == ["velocity", "fault"]
     assert system.GetOutputPort("velocity").size() == 3
 
 

@@ -8,10 +8,10 @@ the query's kind, the ncds-drake and torch versions, and the CPU (its model name
 instruction set Inductor compiled for). The folder is ``$NCDS_DRAKE_CACHE``, else
 ``$XDG_CACHE_HOME/ncds-drake``, else ``~/.cache/ncds-drake`` (never the repository).
 
-An entry is two files, ``NAME.pt2`` and ``NAME.json`` (the key in full and what the build
-measured), NAME a digest of the key. Nothing in an entry is trusted blindly: a JSON that is
-missing, unreadable or holds another key (a stale or foreign entry) is no entry, and a
-package that loads is still checked against the eager query by its user
+An entry is two files, ``NAME.pt2`` (``NAME.so`` for a native field, ``native``) and
+``NAME.json`` (the key in full and what the build measured), NAME a digest of the key.
+Nothing in an entry is trusted blindly: a JSON that is missing, unreadable or holds another
+key (a stale or foreign entry) is no entry, and a package that loads is still checked against the eager query by its user
 (``compiled.compile_query``), which rebuilds it when it fails. A folder that cannot be
 written costs the cache, not the query: one ``CacheWarning``, and the package lives in a
 temporary folder for this process only.
@@ -106,13 +106,13 @@ class Cache:
         self.folder = Path(cache_folder() if folder is None else folder)
         self.scratch = None        # a temporary folder, once the cache folder failed to take a package
 
-    def paths(self, key: dict) -> tuple[Path, Path]:
+    def paths(self, key: dict, suffix: str = ".pt2") -> tuple[Path, Path]:
         name = entry_name(key)
-        return self.folder / f"{name}.pt2", self.folder / f"{name}.json"
+        return self.folder / f"{name}{suffix}", self.folder / f"{name}.json"
 
-    def lookup(self, key: dict) -> tuple[Path, dict] | None:
+    def lookup(self, key: dict, suffix: str = ".pt2") -> tuple[Path, dict] | None:
         """(package, its record) when the folder holds an entry for exactly ``key``, else None."""
-        package, record = self.paths(key)
+        package, record = self.paths(key, suffix)
         try:
             info = json.loads(record.read_text())
         except (OSError, ValueError):
@@ -121,10 +121,10 @@ class Cache:
             return None
         return package, info
 
-    def store(self, key: dict, package: Path, info: dict) -> Path:
+    def store(self, key: dict, package: Path, info: dict, suffix: str = ".pt2") -> Path:
         """Keep ``package`` under ``key`` (atomically, the record last) and return where it is
         now; if the folder cannot be written, one CacheWarning and a temporary copy."""
-        target, record = self.paths(key)
+        target, record = self.paths(key, suffix)
         try:
             atomic_write(target, lambda f: f.write(package.read_bytes()), binary=True)
             atomic_write(record, lambda f: json.dump({"key": key, **info}, f, indent=1))
@@ -139,9 +139,9 @@ class Cache:
             shutil.copyfile(package, kept)
             return kept
 
-    def discard(self, key: dict) -> None:
+    def discard(self, key: dict, suffix: str = ".pt2") -> None:
         """Remove the entry for ``key`` (one that failed to load or to match the eager query)."""
-        for path in self.paths(key):
+        for path in self.paths(key, suffix):
             try:
                 path.unlink()
             except OSError:

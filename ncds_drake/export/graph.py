@@ -32,7 +32,6 @@ from ncds_drake.fields.coupling import S_MAX, Coupling, CouplingChart
 from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.potential import PotentialField
 from ncds_drake.skills.base import SkillBase
-from ncds_drake.skills.conditional import BoundSkill
 
 EXPORTABLE = "plain skills (models metric, potential, mlp, node, and ncds with quadrature) and latent skills on them"
 
@@ -274,7 +273,7 @@ def field_module(skill: SkillBase) -> nn.Module:
     """The skill's field ẋ(x) as a traceable module computing in float64 (eval mode, no grads).
 
     Raises an NCDSError naming the kind (or the model) when the skill has no fixed graph."""
-    if isinstance(skill, BoundSkill):
+    if getattr(skill, "is_bound", False):     # a task of a conditional skill (skills.conditional.BoundSkill)
         raise NCDSError(f"a task of a conditional skill cannot be exported (its field runs through the condition "
                         f"encoder); exportable: {EXPORTABLE}")
     if skill.kind not in ("plain", "latent"):

@@ -53,6 +53,8 @@ class BoundModel(nn.Module):
 class BoundSkill(Skill):
     """One task of a conditional skill: a plain Skill at a fixed condition (not saved on its own)."""
 
+    is_bound = True     # what export refuses by (its field runs through the condition encoder)
+
     def __init__(self, parent: "ConditionalSkill", condition):
         cond, single = check_condition(parent.condition_config, condition)
         if not single:

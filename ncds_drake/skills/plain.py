@@ -29,6 +29,7 @@ class Skill(SkillBase, kind="plain"):
         self.sync_scaling()
         numpy_field = getattr(self.model, "numpy_field", None)
         self.fast_field = numpy_field() if numpy_field else None   # the same f in numpy (weights read now), or None
+        self.compiled = None                                       # the native query, once ``compile`` built it
 
     def sync_scaling(self) -> None:
         """Cache c and s in the model's dtype (after construction or a dtype change)."""
@@ -68,13 +69,27 @@ class Skill(SkillBase, kind="plain"):
 
     def velocity(self, x, *, condition=None) -> np.ndarray:
         """As :meth:`SkillBase.velocity`; a model with a numpy path (the coupling chart of
-        ``metric``) answers in float64 numpy, which is several times quicker for one state."""
+        ``metric``) answers in float64 numpy, which is several times quicker for one state,
+        and after :meth:`compile` from its native library, quicker again."""
         if self.fast_field is None:
             return super().velocity(x, condition=condition)
         self.check_no_condition(condition)
         arr, single = as_states(x, self.dim, "state")
-        v = finite(self.scale * self.fast_field((arr - self.scaling.center) / self.scale), "the velocity")
+        if self.compiled is not None:
+            v = finite(self.compiled(arr), "the velocity")
+        else:
+            v = finite(self.scale * self.fast_field((arr - self.scaling.center) / self.scale), "the velocity")
         return v[0] if single else v
+
+    def compile(self, tolerance: float = 1e-5, *, cache=None, progress: bool = False) -> "Skill":
+        """Build the field as a native library (the default model, ``metric`` on the coupling
+        chart: ``compiled.native``; seconds, once per machine, then from the compile cache),
+        checked against the eager float64 field; ``velocity`` then calls it. Another model,
+        or no C++ compiler, is one clear NCDSError."""
+        from ncds_drake.compiled.native import native_query
+
+        self.compiled = native_query(self, tolerance=tolerance, cache=cache, progress=progress)
+        return self
 
     def payload(self) -> dict:
         return {"model_config": self.config.to_dict(), "train_config": self.train_config,

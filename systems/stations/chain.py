@@ -13,6 +13,8 @@
 - joint: ``JointState`` → skill → ``JointVelocityController`` (inverse dynamics).
 
 The skill is always evaluated at the *measured* state, so a push is answered by the field.
+Every guarding system is built with the scenario's ``fault_mode`` (``ncds_drake.systems.fault``);
+with "stop" their ``fault`` outputs are in ``Chain.ports`` as ``fault:NAME``.
 """
 
 from dataclasses import dataclass, field
@@ -83,7 +85,7 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
     ``station`` (its diagram already in ``builder``); returns the :class:`Chain`."""
     sc, sp, st = station.scenario, station.scenario.space, station.diagram
     plant_state, tcp_pose = st.GetOutputPort("plant_state"), st.GetOutputPort("tcp_pose")
-    compile = sc.compile and skill.is_latent
+    compile = sc.compile and (skill.is_latent or skill.kind == "plain")
     if isinstance(sp, Pose) and sp.obstacles:
         skill = safety_skill(station, skill)
     chain = Chain(skill)
@@ -99,7 +101,8 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
         builder.Connect(plant_state, chain.systems["skill_state"].get_input_port())
 
     hold = sc.vision.hold if sc.vision is not None else "first"
-    fieldsys = add("skill", skill_system(skill, field_rate(sc, skill), hold=hold, compile=compile))
+    mode = sc.fault_mode
+    fieldsys = add("skill", skill_system(skill, field_rate(sc, skill), hold=hold, compile=compile, on_fault=mode))
     builder.Connect(state, fieldsys.GetInputPort("state"))
     velocity = fieldsys.GetOutputPort("velocity")
     if skill.kind == "modulated":
@@ -112,10 +115,10 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
     if sc.vision is not None:
         builder.Connect(st.GetOutputPort("camera_image"), fieldsys.GetInputPort("condition"))
         if drop is not None:
-            dropsys = add("drop_skill", skill_system(drop, sc.field_rate, hold="first"))
+            dropsys = add("drop_skill", skill_system(drop, sc.field_rate, hold="first", on_fault=mode))
             builder.Connect(st.GetOutputPort("camera_image"), dropsys.GetInputPort("condition"))
             builder.Connect(state, dropsys.GetInputPort("state"))
-            switch = add("phase_switch", PhaseSwitch(6, 1.0 / sc.field_rate))
+            switch = add("phase_switch", PhaseSwitch(6, 1.0 / sc.field_rate, on_fault=mode))
             builder.Connect(state, switch.GetInputPort("state"))
             builder.Connect(velocity, switch.GetInputPort("grasp_velocity"))
             builder.Connect(fieldsys.GetOutputPort("equilibrium"), switch.GetInputPort("grasp_equilibrium"))
@@ -127,7 +130,7 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
         cylinders = [Cylinder(center=tm.to_skill(np.r_[xy, 0.0]), radius=r / tm.scale, margin=m / tm.scale)
                      for xy, r, _h, m in station.cylinders]
         check_free(cylinders, np.stack([station.x_start, skill.target]), "start and target")
-        mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity))
+        mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity, on_fault=mode))
         builder.Connect(state, mod.GetInputPort("state"))
         builder.Connect(velocity, mod.GetInputPort("velocity"))
         velocity = mod.GetOutputPort("velocity")
@@ -141,12 +144,14 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
             cmd = add("command", PoseCommand(target, station.skill_map))
             builder.Connect(state, cmd.GetInputPort("state"))
             gains = POSE_GAINS
-        ctrl = add("controller", CartesianImpedanceController(station.plant, TCP_FRAME, gains, q_nominal=station.q0))
+        ctrl = add("controller", CartesianImpedanceController(station.plant, TCP_FRAME, gains, q_nominal=station.q0,
+                                                              on_fault=mode))
         builder.Connect(velocity, cmd.GetInputPort("velocity"))
         builder.Connect(cmd.GetOutputPort("desired_velocity"), ctrl.GetInputPort("desired_velocity"))
         builder.Connect(cmd.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
     else:
-        ctrl = add("controller", JointVelocityController(station.plant, JointVelocityGains(sp.velocity_gain)))
+        ctrl = add("controller", JointVelocityController(station.plant, JointVelocityGains(sp.velocity_gain),
+                                                         on_fault=mode))
         builder.Connect(velocity, ctrl.GetInputPort("desired_velocity"))
     builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
     builder.Connect(ctrl.GetOutputPort("torque"), st.GetInputPort("actuation"))
@@ -155,4 +160,8 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
     for name in ("manifold_distance", "latent_state", "safety", "task_probabilities", "equilibrium"):
         if fieldsys.HasOutputPort(name):
             chain.ports[name] = fieldsys.GetOutputPort(name)
+    if mode == "stop":                                 # when the safe stop came, and from where
+        for name in ("skill", "drop_skill", "phase_switch", "modulation", "controller"):
+            if name in chain.systems:
+                chain.ports[f"fault:{name}"] = chain.systems[name].GetOutputPort("fault")
     return chain

@@ -158,7 +158,8 @@ class Scenario:
     field_rate: float = 200.0         # update rate of a plain or conditional skill [Hz]
     latent_field_rate: float = 100.0  # update rate of a latent or modulated skill [Hz]
     # A latent skill's query: False, the float64 numpy query (no start-up); True, its AOTInductor
-    # package from the compile cache (minutes the first time on a machine, then seconds to load).
+    # package from the compile cache (minutes the first time on a machine, then seconds to load);
+    # for a plain default skill its native library (seconds the first time, from the cache after).
     compile: bool = False
     start_demo: int = 0               # start at this demonstration's first sample …
     start_offset: list[float] = field(default_factory=list)   # … plus this (skill units; empty: none)
@@ -167,9 +168,20 @@ class Scenario:
     vision: Vision | None = None
     hardware: str = "sim"
     lcm: Lcm = field(default_factory=Lcm)
+    # A bad input or result (NaN, inf, a command beyond the arm's limits): "raise" ends the run
+    # with the error; "stop" sends the safe stop (zero velocity, damping-only torques) and logs
+    # when (ncds_drake.systems.fault); "auto": "stop" with hardware lcm, else "raise".
+    on_fault: str = "auto"
 
     def __post_init__(self):
         check_scenario(self)
+
+    @property
+    def fault_mode(self) -> str:
+        """``on_fault`` resolved: what the chain's guarding systems are built with."""
+        if self.on_fault == "auto":
+            return "stop" if self.hardware == "lcm" else "raise"
+        return self.on_fault
 
 
 def check_scenario(s: Scenario) -> None:
@@ -227,6 +239,8 @@ def check_scenario(s: Scenario) -> None:
         for name in ("position", "swap_position"):
             if not 0 <= getattr(v, name) <= 2:
                 raise NCDSError(f"scenario {s.name!r}: vision.{name} must be 0, 1 or 2, got {getattr(v, name)}")
+    if s.on_fault not in ("auto", "raise", "stop"):
+        raise NCDSError(f"scenario {s.name!r}: on_fault must be 'auto', 'raise' or 'stop', got {s.on_fault!r}")
     check_lcm(s)
 
 

@@ -9,8 +9,8 @@ the simulated scenarios run) in Drake's LCM systems for the driver's side::
 
 ``DriverTorque`` does what drake-franka-driver does with a command (its source, torque
 mode): a command older than ``expire_sec`` (0.1 s) by the driver's clock is dropped; without
-one the arm gets gravity compensation and joint damping (the driver's gains); with gravity
-"subtract" the gravity that FCI adds is added back. A command in another mode or of another
+one the arm gets gravity compensation and joint damping (the driver's gains,
+``fault.STOP_DAMPING``); with gravity "subtract" the gravity that FCI adds is added back. A command in another mode or of another
 size is an error, as the driver's checks are. The fingers are held by the controller's PD.
 
 Its clock is its simulated time, paced to the wall clock when it serves a second process;
@@ -34,13 +34,13 @@ from pydrake.systems.primitives import LogVectorOutput, MatrixGain
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems.controller import ImpedanceGains
+from ncds_drake.systems.fault import STOP_DAMPING
 from ncds_drake.systems.stations.lcm_station import NO_STATUS, CheckedSerializer, arm_indices, raise_if_stopped
 from ncds_drake.systems.stations.panda import FINGER_JOINTS
 from ncds_drake.systems.stations.station import Station
 from ncds_drake.systems.torque_command import TorqueCommandSystem
 
 EXPIRE_SEC = 0.1                                          # drake-franka-driver's --expire_sec default
-FALLBACK_DAMPING = (37.5, 50.0, 37.5, 25.0, 5.0, 3.75, 2.5)   # its damping without a command [N·m·s/rad]
 
 
 def check_command(message) -> str | None:
@@ -126,7 +126,7 @@ class DriverTorque(LeafSystem):
             tau[self._v_arm] = wire + (tau_g[self._v_arm] if self._gravity == "subtract" else 0.0)
             info = [1e-6 * utime, age, 1.0]
         else:
-            tau[self._v_arm] = tau_g[self._v_arm] - np.asarray(FALLBACK_DAMPING) * v[self._v_arm]
+            tau[self._v_arm] = tau_g[self._v_arm] - STOP_DAMPING * v[self._v_arm]
             info = [math.nan, math.nan, 0.0]
         tau[self._v_fingers] = TorqueCommandSystem.finger_torque(
             q, v, tau_g, self._q_fingers, self._v_fingers, self._q0_fingers, self._gains.finger_stiffness,
