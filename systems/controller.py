@@ -28,8 +28,9 @@ The law, with E the controlled frame (``panda_tcp`` by default) and everything i
 
 Torques are clipped to the actuators' effort limits. Clipping is never silent: the
 ``saturated`` output is 1.0 on every evaluation where some actuator was clipped (log it
-with a VectorLogSink to count saturated steps). NaN or inf on any input, or a desired twist
-beyond Franka's Cartesian speed limits, raises ``RuntimeError`` naming the port, or with
+with a VectorLogSink to count saturated steps). A desired twist above Franka's Cartesian
+speed limits is scaled down uniformly to them (``limited``). NaN or inf on any input, or a
+twist beyond twice those limits, raises ``RuntimeError`` naming the port, or with
 ``on_fault="stop"`` sends the safe stop and sets ``fault`` (``ncds_drake.systems.fault``).
 
 The mass matrix used for Λ and J̄ is the arm block of the plant's (it includes the
@@ -92,8 +93,8 @@ class ImpedanceGains:
         return np.where(stiffness > 0, stiffness, reference)
 
 
-#: |ω| and |v| components of a desired twist beyond these are a fault [rad/s, m/s]: Franka's
-#: Cartesian speed limits (2.5 rad/s rotation, 1.7 m/s translation).
+#: Franka's Cartesian speed limits per component of a desired twist [rad/s, m/s] (2.5 rad/s
+#: rotation, 1.7 m/s translation): above them it is scaled down to them, beyond twice them a fault.
 CARTESIAN_SPEED_LIMIT = np.repeat([2.5, 1.7], 3)
 FLOOR = 1e-9   # eigenvalues of Λ⁻¹ below FLOOR · the largest are raised to it
 
@@ -126,8 +127,10 @@ class CartesianImpedanceController(TorqueCommandSystem):
       * ``torque``: actuation for ``plant.get_actuation_input_port()``
         (``plant.num_actuated_dofs()``), clipped to the effort limits.
       * ``saturated``: [1.0] if any actuator was clipped on this evaluation, else [0.0].
+      * ``limited``: [1.0] if the desired twist had a component above ``CARTESIAN_SPEED_LIMIT``
+        and was scaled down uniformly to it (direction kept).
       * ``fault``: [1.0] if an input was bad (NaN or inf; a desired twist component beyond
-        ``CARTESIAN_SPEED_LIMIT``) and ``on_fault="stop"`` sent the safe stop
+        twice ``CARTESIAN_SPEED_LIMIT``) and ``on_fault="stop"`` sent the safe stop
         (``ncds_drake.systems.fault``); with ``"raise"`` such an input raises ``RuntimeError``.
 
     The outputs depend on the input ports only, so the controller adds no algebraic loop.
@@ -184,8 +187,8 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._pose_port = self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", 6)
-        self._declare_command(plant, self._state_port, [self._pose_port, self._velocity_port], "impedance command",
-                              on_fault, bounds={"desired_velocity": CARTESIAN_SPEED_LIMIT})
+        self._declare_command(plant, self._state_port, self._velocity_port, [self._pose_port], "impedance command",
+                              on_fault, CARTESIAN_SPEED_LIMIT)
 
     @property
     def gains(self) -> ImpedanceGains:
@@ -222,10 +225,9 @@ class CartesianImpedanceController(TorqueCommandSystem):
         w = self._two_zeta / np.sqrt(mu) * np.dot(SQ_T, V_err) - np.dot(SQ_T, null) / mu
         return np.dot(SQ_T.T, w)
 
-    def _tau(self, context, x: np.ndarray) -> np.ndarray:
+    def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         X_WE_des = self._pose_port.Eval(context)
-        V_WE_des = self._velocity_port.Eval(context)
 
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]

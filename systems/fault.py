@@ -1,7 +1,11 @@
 """The safe stop: what a guarding system does with an input it cannot use.
 
-An input is bad when it holds NaN or inf, or a value beyond the bound its port documents
-(a controller's desired velocity beyond the arm's limits). The guarding systems — every
+An input is bad when it holds NaN or inf, or a value beyond the bound its port documents:
+a controller's desired velocity beyond ``FAULT_FACTOR`` times the arm's limits, a motion the
+arm cannot follow at all (a skill far off its data can ask for tens of m/s). A desired
+velocity above the limits but within that bound is not a fault: the controller scales it
+down uniformly to the limits (the path kept, the speed reduced) and says so on its
+``limited`` output. The guarding systems — every
 skill system, ``ModulationSystem``, ``PhaseSwitch``, ``RiemannianModulationSystem`` and the
 two torque controllers — check every input they read and act on ``on_fault``:
 
@@ -28,6 +32,7 @@ import numpy as np
 from ncds_drake.errors import NCDSError
 
 FAULT_MODES = ("raise", "stop")
+FAULT_FACTOR = 2.0      # a desired velocity beyond this many times the arm's limits is a fault
 
 #: Joint damping of the safe stop [N·m·s/rad], the arm's 7 joints: the damping
 #: drake-franka-driver applies when it has no command.

@@ -14,9 +14,10 @@ joint-space skill's velocity field q̇_des = f(q)):
 
 Torques are clipped to the actuators' effort limits. Clipping is never silent: the
 ``saturated`` output is 1.0 on every evaluation where some actuator was clipped. NaN or
-inf on any input, or a desired velocity beyond the joints' velocity limits, raises
+inf on any input, or a desired velocity beyond twice the joints' velocity limits, raises
 ``RuntimeError`` naming the port, or with ``on_fault="stop"`` sends the safe stop and sets
-``fault`` (``ncds_drake.systems.fault``); bad gains or construction
+``fault`` (``ncds_drake.systems.fault``); above the limits but within twice them, q̇_des is
+scaled down uniformly to them and ``limited`` says so; bad gains or construction
 arguments raise ``NCDSError``.
 """
 
@@ -72,13 +73,15 @@ class JointVelocityController(TorqueCommandSystem):
         - torque
         - saturated
         - fault
+        - limited
 
     ``plant_state`` is the plant's [q; v]; ``desired_velocity`` (7) the arm's q̇_des in
     rad/s (the skill's output). ``torque`` goes to ``plant.get_actuation_input_port()``
     (``plant.num_actuated_dofs()``: arm and fingers), clipped to the effort limits;
-    ``saturated`` is [1.0] if any actuator was clipped, else [0.0]; ``fault`` is [1.0] when
-    an input was bad (NaN or inf, a desired joint velocity beyond the plant's velocity
-    limits) and ``on_fault="stop"`` sent the safe stop (``ncds_drake.systems.fault``). The
+    ``saturated`` is [1.0] if any actuator was clipped, else [0.0]; ``limited`` is [1.0] when
+    q̇_des was above the joints' velocity limits and was scaled down uniformly to them (the
+    path kept); ``fault`` is [1.0] when an input was bad (NaN or inf, a q̇_des beyond twice
+    those limits) and ``on_fault="stop"`` sent the safe stop (``ncds_drake.systems.fault``). The
     outputs depend on the inputs only (no algebraic loop with a discrete plant). ``plant``
     must be finalized; the controller keeps its own plant context.
     """
@@ -109,16 +112,15 @@ class JointVelocityController(TorqueCommandSystem):
         nx = plant.num_positions() + plant.num_velocities()
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", len(ARM_JOINTS))
-        self._declare_command(plant, self._state_port, [self._velocity_port], "inverse-dynamics command", on_fault,
-                              bounds={"desired_velocity": plant.GetVelocityUpperLimits()[self._arm_v]})
+        self._declare_command(plant, self._state_port, self._velocity_port, [], "inverse-dynamics command", on_fault,
+                              plant.GetVelocityUpperLimits()[self._arm_v])
 
     @property
     def gains(self) -> JointVelocityGains:
         return self._gains
 
-    def _tau(self, context, x: np.ndarray) -> np.ndarray:
+    def _tau(self, context, x: np.ndarray, v_des: np.ndarray) -> np.ndarray:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
-        v_des = self._velocity_port.Eval(context)
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]
 

@@ -20,6 +20,7 @@ class ModulationSystem(LeafSystem):
         - state
         - velocity
         - obstacles
+        - obstacle_velocities
         output_ports:
         - velocity
         - fault
@@ -30,6 +31,9 @@ class ModulationSystem(LeafSystem):
       ``Ellipsoid`` or ``Cylinder``): the obstacles now, so they can move during a
       simulation. When the port has no value (not connected, not fixed) the list given to
       the constructor is used.
+    - ``obstacle_velocities`` (K·D, K the constructor's obstacles): their velocities, stacked,
+      for moving obstacles: the velocity relative to them is modulated (``modulate``'s
+      ``velocities``), so one coming at the hand pushes it away. Unconnected: at rest.
     - output ``velocity`` (D): G(x) f(x), see :func:`ncds_drake.modulation.modulate`.
 
     A state inside an obstacle, or NaN or inf on an input, raises ``RuntimeError`` with the
@@ -47,6 +51,7 @@ class ModulationSystem(LeafSystem):
         self._velocity = self.DeclareVectorInputPort("velocity", self._dim)
         self._obstacles_port = self.DeclareAbstractInputPort(
             "obstacles", AbstractValue.Make(list(self._obstacles)))
+        self._velocities_port = self.DeclareVectorInputPort("obstacle_velocities", len(self._obstacles) * self._dim)
         self._result = self.DeclareCacheEntry(
             "modulated velocity, fault flag",
             ValueProducer(allocate=AbstractValue.Make((np.zeros(self._dim), False)).Clone, calc=self._calc),
@@ -81,10 +86,20 @@ class ModulationSystem(LeafSystem):
     def _calc(self, context: Context, value):
         try:
             x, f = self._state.Eval(context), self._velocity.Eval(context)
-            problem = port_problem(self._state, x) or port_problem(self._velocity, f)
+            velocities = None
+            if self._velocities_port.HasValue(context):
+                velocities = self._velocities_port.Eval(context)
+            problem = port_problem(self._state, x) or port_problem(self._velocity, f) or (
+                None if velocities is None else port_problem(self._velocities_port, velocities))
             if problem is not None:
                 raise NCDSError(problem)
-            value.set_value((modulate(self._current_obstacles(context), x, f, self._reactivity), False))
+            obstacles = self._current_obstacles(context)
+            if velocities is not None:
+                if len(obstacles) * self._dim != len(velocities):
+                    raise NCDSError(f"input port 'obstacle_velocities' has {len(velocities)} entries for "
+                                    f"{len(obstacles)} obstacles of dimension {self._dim}")
+                velocities = velocities.reshape(len(obstacles), self._dim)
+            value.set_value((modulate(obstacles, x, f, self._reactivity, velocities), False))
         except NCDSError as exc:
             if self.on_fault == "raise":
                 raise fault_error(self, context, str(exc)) from None

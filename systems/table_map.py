@@ -56,6 +56,11 @@ class TableMap:
         p = np.asarray(p_W, dtype=float)
         return ((p[..., :2] - np.asarray(self.origin)) @ self.R) / self.scale
 
+    def velocity_to_skill(self, v_W) -> np.ndarray:
+        """World velocities (..., 3) in m/s → skill velocities (..., 2) (their table-plane part)."""
+        v = np.asarray(v_W, dtype=float)
+        return (v[..., :2] @ self.R) / self.scale
+
     def velocity_to_world(self, v) -> np.ndarray:
         """Skill velocities (..., 2) (skill units/s) → world velocities (..., 3) in m/s."""
         v = np.asarray(v, dtype=float)

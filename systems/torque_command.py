@@ -6,7 +6,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from ncds_drake.systems.fault import STOP_DAMPING, checked_mode, fault_error, not_finite, port_problem
+from ncds_drake.systems.fault import FAULT_FACTOR, STOP_DAMPING, checked_mode, fault_error, not_finite, port_problem
 
 
 def index_of(indices) -> slice | np.ndarray:
@@ -28,18 +28,21 @@ def selected_rows(B: np.ndarray) -> np.ndarray | None:
 
 class TorqueCommandSystem(LeafSystem):
     """Base of the controllers: a subclass computes τ (all generalized forces) in
-    ``_tau(context, x)`` from the plant state x and calls ``_declare_command`` once its input
-    ports exist. The clipped actuation goes to ``torque``; ``saturated`` is 1.0 whenever some
-    actuator was clipped; ``fault`` is 1.0 when an input was bad and ``on_fault="stop"`` sent
-    the safe stop instead (``ncds_drake.systems.fault``: τ_g(q) − D_stop q̇, zero torque when
-    the plant state is bad; with ``"raise"`` a bad input raises ``RuntimeError``).
+    ``_tau(context, x, v_des)`` from the plant state x and the desired velocity and calls
+    ``_declare_command`` once its input ports exist. The clipped actuation goes to
+    ``torque``; ``saturated`` is 1.0 whenever some actuator was clipped; ``limited`` is 1.0
+    whenever the desired velocity was above the arm's limits and was scaled down uniformly
+    to them; ``fault`` is 1.0 when an input was bad (NaN, inf, a desired velocity beyond
+    ``FAULT_FACTOR`` × the limits) and ``on_fault="stop"`` sent the safe stop instead
+    (``ncds_drake.systems.fault``: τ_g(q) − D_stop q̇, zero torque when the plant state is
+    bad; with ``"raise"`` a bad input raises ``RuntimeError``).
 
     The subclass sets ``_plant``, ``_plant_context``, ``_nq``, ``_nv``, ``_arm_v``,
     ``_finger_v`` and ``_gains`` (with ``finger_damping``) before ``_declare_command``.
     """
 
-    def _declare_command(self, plant, state_port, ports: list, description: str, on_fault: str,
-                         bounds: dict | None = None) -> None:
+    def _declare_command(self, plant, state_port, velocity_port, ports: list, description: str, on_fault: str,
+                         velocity_limit: np.ndarray) -> None:
         self.on_fault = checked_mode(on_fault)
         self._B = plant.MakeActuationMatrix()  # nv × nu selection matrix
         rows = selected_rows(self._B)
@@ -47,17 +50,22 @@ class TorqueCommandSystem(LeafSystem):
         self._effort_limit = np.array([plant.get_joint_actuator(index).effort_limit()
                                        for index in plant.GetJointActuatorIndices()])
         self._lower_limit = -self._effort_limit
-        self._state_port_checked = state_port
-        self._checked_ports = [(port, (bounds or {}).get(port.get_name())) for port in [state_port, *ports]]
+        self._state_port_checked, self._velocity_port_checked = state_port, velocity_port
+        self.velocity_limit = np.asarray(velocity_limit, dtype=float)
+        ports = [state_port, velocity_port, *ports]
+        self._checked_ports = [(port, FAULT_FACTOR * self.velocity_limit if port is velocity_port else None)
+                               for port in ports]
         nu = plant.num_actuated_dofs()
-        inputs = {self.input_port_ticket(port.get_index()) for port in [state_port, *ports]}
+        inputs = {self.input_port_ticket(port.get_index()) for port in ports}
         self._command = self.DeclareCacheEntry(
-            f"{description} (clipped torque, saturated flag, fault flag)",
-            ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(nu), False, False)), calc=self._CalcCommand),
+            f"{description} (clipped torque, saturated, limited and fault flags)",
+            ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(nu), False, False, False)),
+                          calc=self._CalcCommand),
             prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort("torque", nu, self._CalcTorque, prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort("saturated", 1, self._CalcSaturated, prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort("fault", 1, self._CalcFault, prerequisites_of_calc=inputs)
+        self.DeclareVectorOutputPort("limited", 1, self._CalcLimited, prerequisites_of_calc=inputs)
 
     @staticmethod
     def finger_torque(q, v, tau_g, finger_q, finger_v, q_nominal, stiffness: float, damping: float):
@@ -91,10 +99,17 @@ class TorqueCommandSystem(LeafSystem):
         problem = self._input_problem(context)
         if problem is not None and self.on_fault == "raise":
             raise fault_error(self, context, problem)
-        tau = self._tau(context, x) if problem is None else self._stop_tau(x)
+        limited = False
+        if problem is None:
+            v_des = self._velocity_port_checked.Eval(context)
+            ratio = float((np.abs(v_des) / self.velocity_limit).max())
+            limited = ratio > 1.0
+            tau = self._tau(context, x, v_des / ratio if limited else v_des)
+        else:
+            tau = self._stop_tau(x)
         u = tau[self._actuated] if self._actuated is not None else self._B.T @ tau
         u_clipped = u.clip(self._lower_limit, self._effort_limit)
-        value.set_value((u_clipped, bool((u_clipped != u).any()), problem is not None))
+        value.set_value((u_clipped, bool((u_clipped != u).any()), limited, problem is not None))
 
     def _CalcTorque(self, context, output: BasicVector):
         output.SetFromVector(self._command.Eval(context)[0])
@@ -102,5 +117,8 @@ class TorqueCommandSystem(LeafSystem):
     def _CalcSaturated(self, context, output: BasicVector):
         output.SetAtIndex(0, 1.0 if self._command.Eval(context)[1] else 0.0)
 
-    def _CalcFault(self, context, output: BasicVector):
+    def _CalcLimited(self, context, output: BasicVector):
         output.SetAtIndex(0, 1.0 if self._command.Eval(context)[2] else 0.0)
+
+    def _CalcFault(self, context, output: BasicVector):
+        output.SetAtIndex(0, 1.0 if self._command.Eval(context)[3] else 0.0)

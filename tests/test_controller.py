@@ -129,9 +129,10 @@ def test_port_names_sizes_and_feedthrough(plant):
     assert controller.GetOutputPort("torque").size() == plant.num_actuated_dofs() == 9
     assert controller.GetOutputPort("saturated").size() == 1
     assert controller.GetOutputPort("fault").size() == 1
-    assert controller.num_input_ports() == 3 and controller.num_output_ports() == 3
+    assert controller.GetOutputPort("limited").size() == 1
+    assert controller.num_input_ports() == 3 and controller.num_output_ports() == 4
     # Outputs depend on the inputs (and nothing else): feedthrough from each, no state.
-    for output in ("torque", "saturated", "fault"):
+    for output in ("torque", "saturated", "fault", "limited"):
         for name in ("plant_state", "desired_pose", "desired_velocity"):
             assert controller.HasDirectFeedthrough(controller.GetInputPort(name).get_index(),
                                                    controller.GetOutputPort(output).get_index())

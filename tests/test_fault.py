@@ -126,7 +126,8 @@ def stateless_cases(pose_modulated):
     cylinder = [Cylinder(center=(5.0, 5.0), radius=1.0, margin=0.5)]
     return [
         (lambda mode: ModulationSystem(cylinder, 2, on_fault=mode), "velocity",
-         {"state": np.array([-10.0, 20.0]), "velocity": np.array([1.0, -2.0]), "obstacles": cylinder}),
+         {"state": np.array([-10.0, 20.0]), "velocity": np.array([1.0, -2.0]), "obstacles": cylinder,
+          "obstacle_velocities": np.array([0.1, 0.0])}),
         (lambda mode: RiemannianModulationSystem(pose_modulated.field, on_fault=mode), "modulated_velocity",
          {"latent_state": z, "latent_velocity": -z, "obstacles": centre}),
         (lambda mode: PhaseSwitch(6, 0.01, on_fault=mode), "velocity",
@@ -187,7 +188,7 @@ def test_every_controller_port_raises_or_sends_damping_only_torques(plant):
     limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
     for make, values, bound in controller_cases(plant):
         stopping, raising = make("stop"), make("raise")
-        over = bound * 1.01
+        over = bound * 2.02                    # beyond FAULT_FACTOR (2) × the limits
         for i in range(stopping.num_input_ports()):
             port = stopping.get_input_port(i)
             bads = bad_values(port, values[port.get_name()])
@@ -296,3 +297,23 @@ def test_the_scenario_picks_the_mode_and_a_clean_run_reports_no_fault():
     r = simulate(dataclasses.replace(scenario, on_fault="stop"), load_skill(SKILLS / "angle.skill"), 0.5)
     assert r["faults"] == {}
     assert "faults" not in simulate(scenario, load_skill(SKILLS / "angle.skill"), 0.2)
+
+
+def test_a_desired_velocity_above_the_limits_is_scaled_to_them(plant):
+    """Between the limits and twice them, the controller follows the same direction at the
+    limits (``limited`` = 1, no fault): the torque is the law's at the scaled velocity."""
+    for make, values, bound in controller_cases(plant):
+        controller = make("stop")
+        context = controller.CreateDefaultContext()
+        fix(controller, context, values)
+        assert controller.GetOutputPort("limited").Eval(context)[0] == 0.0
+        fast = np.zeros(len(bound))
+        fast[2], fast[-1] = 1.5 * bound[2], -0.9 * bound[-1]       # 1.5× on one entry
+        controller.GetInputPort("desired_velocity").FixValue(context, fast)
+        tau = controller.GetOutputPort("torque").Eval(context)
+        assert controller.GetOutputPort("limited").Eval(context)[0] == 1.0
+        assert controller.GetOutputPort("fault").Eval(context)[0] == 0.0
+        x = values["plant_state"]
+        law = controller._tau(context, x, fast / 1.5)
+        limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
+        np.testing.assert_allclose(tau, np.clip(plant.MakeActuationMatrix().T @ law, -limit, limit), rtol=1e-12)

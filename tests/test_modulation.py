@@ -431,7 +431,7 @@ def open_loop(obstacles, state, velocity, **kwargs):
 def test_system_ports():
     system = ModulationSystem([Sphere([0.0, 0.0, 0.0], 1.0)], 3)
     assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
-        ["state", "velocity", "obstacles"]
+        ["state", "velocity", "obstacles", "obstacle_velocities"]
     assert system.GetInputPort("state").size() == 3
     assert system.GetInputPort("velocity").size() == 3
     assert system.GetInputPort("obstacles").get_data_type() == PortDataType.kAbstractValued
@@ -505,3 +505,65 @@ def test_system_closed_loop_simulation_avoids_the_obstacle():
     path = logger.FindLog(simulator.get_context()).data().T
     assert np.min(sphere.gamma(path)) >= 1.0
     assert np.linalg.norm(path[-1] - target) < 1e-3
+
+
+# ------------------------------------------------------------------------- moving obstacles
+
+def test_moving_obstacles_modulate_the_relative_velocity():
+    sphere = Sphere([0.0, 0.0], 1.0)
+    v_o = np.array([[0.4, -0.1]])
+    x, f = np.array([1.5, 0.5]), np.array([-1.0, 0.2])
+    expected = modulation_matrix([sphere], x, f - v_o[0]) @ (f - v_o[0]) + v_o[0]
+    np.testing.assert_allclose(modulate([sphere], x, f, velocities=v_o), expected, rtol=1e-12)
+    np.testing.assert_array_equal(modulate([sphere], x, f, velocities=np.zeros((1, 2))), modulate([sphere], x, f))
+    # on the boundary, the velocity relative to the obstacle has no inward normal part
+    for angle in np.linspace(0.0, 2 * np.pi, 13):
+        n = np.array([np.cos(angle), np.sin(angle)])
+        v = modulate([sphere], n, -2.0 * n, velocities=-0.5 * n[None])   # it comes at the state
+        assert n @ (v - (-0.5 * n)) >= -1e-12
+    with pytest.raises(NCDSError, match="obstacle velocities must be 1 × 2 finite numbers"):
+        modulate([sphere], x, f, velocities=np.array([[np.nan, 0.0]]))
+
+
+def test_a_hand_stays_out_of_an_obstacle_that_pursues_it():
+    """An obstacle moving at 0.2 units/s straight at a hand held still by its field (f = 0
+    at x* = the start): with its velocity the hand is pushed ahead and never enters; taken
+    as static it is entered within the run."""
+    def run(with_velocity: bool) -> float:
+        x, c, dt, least = np.array([0.0, 0.0]), np.array([-1.0, 0.05]), 1e-3, np.inf
+        for _ in range(8000):
+            sphere, v_o = Sphere(c, 0.5), np.array([[0.2, 0.0]])
+            least = min(least, float(sphere.gamma(x)))
+            if least < 1.0:
+                return least
+            f = -0.5 * x                          # a contracting field to the origin
+            x = x + dt * modulate([sphere], x, f, velocities=v_o if with_velocity else None)
+            c = c + dt * v_o[0]
+        return least
+    assert run(True) >= 1.0
+    assert run(False) < 1.0
+
+
+def test_system_obstacle_velocities_port():
+    obstacle = Sphere([2.0, 0.0], 0.8)
+    x, f = np.array([3.0, 1.0]), np.array([-3.0, -1.0])
+    diagram, modulation, context = open_loop([obstacle], x, f)
+    port = modulation.GetInputPort("obstacle_velocities")
+    assert port.size() == 2
+    port.FixValue(modulation.GetMyContextFromRoot(context), [0.3, 0.1])
+    np.testing.assert_allclose(diagram.GetOutputPort("velocity").Eval(context),
+                               modulate([obstacle], x, f, velocities=np.array([[0.3, 0.1]])), rtol=1e-12)
+
+
+def test_inside_the_margin_an_inward_velocity_is_turned_outward():
+    sphere = Sphere([0.0, 0.0], 1.0, margin=0.5)
+    for x in ([1.2, 0.0], [0.0, -1.45], [0.8, 0.8]):                # in the margin: 1 < ‖x‖ < 1.5
+        x = np.asarray(x)
+        n = x / np.linalg.norm(x)
+        v = modulate([sphere], x, -n + 0.3 * np.array([-n[1], n[0]]))
+        assert n @ v > 0, x
+    np.testing.assert_allclose(modulate([sphere], [1.2, 0.0], [1.0, 0.0]), [1.0, 0.0])   # outward: unchanged
+    with pytest.raises(NCDSError, match=r"inside obstacles\[0\].*Γ = 0.6 < 0.6667"):
+        modulate([sphere], [0.9, 0.0], [-1.0, 0.0])
+    with pytest.raises(NCDSError, match="inside"):                  # placement still refuses the margin
+        check_free([sphere], [1.2, 0.0])

@@ -77,7 +77,7 @@ def torque(controller, x, X_WE_des, V_WE_des):
     controller.GetInputPort("plant_state").FixValue(context, x)
     controller.GetInputPort("desired_pose").FixValue(context, X_WE_des)
     controller.GetInputPort("desired_velocity").FixValue(context, V_WE_des)
-    return controller._tau(context, x), controller.GetOutputPort("torque").Eval(context), \
+    return controller._tau(context, x, V_WE_des), controller.GetOutputPort("torque").Eval(context), \
         controller.GetOutputPort("saturated").Eval(context)[0]
 
 

@@ -17,6 +17,12 @@ G = λ_τ I + (λ_r − λ_τ) r nᵀ/(nᵀr), which is what :func:`modulation_m
 (:func:`modulation_basis` gives E itself). On the boundary λ_r = 0, so nᵀ G f = 0 for a
 velocity pointing into the obstacle: it cannot be entered.
 
+Margin. An obstacle's ``margin`` inflates its boundary (Γ = 1 there). A controller that
+lags its command can still cross it a little; inside the margin, down to the obstacle's own
+surface (Γ = ``core_gamma``), Γ < 1 gives λ_r < 0, which turns a velocity pointing inwards
+outwards, so the state is pushed back across the boundary. Only a state inside the obstacle
+itself is refused (:class:`NCDSError`); ``check_free`` still refuses the margin.
+
 Tail effect. Behind an obstacle a velocity that already points away from it (nᵀf ≥ 0)
 would still be bent towards it. As in Khansari-Zadeh & Billard (2012) and Huber et al.
 (2019), we then use λ_r = 1; G f stays continuous because the r-component of f vanishes
@@ -92,6 +98,12 @@ class Obstacle:
     @property
     def dim(self) -> int:
         return int(self.center.shape[0])
+
+    @property
+    def core_gamma(self) -> float:
+        """Γ on the obstacle's own surface: radius/(radius + margin), 1 without a margin."""
+        margin = getattr(self, "margin", 0.0)
+        return 1.0 if not margin else self.radius / (self.radius + margin)
 
     def _per_state(self, fn, x) -> np.ndarray:
         """Apply a batched ``fn`` to one state (D,) or a batch (B, D), keeping the shape."""
@@ -319,15 +331,17 @@ def _states(obstacles: list[Obstacle], x, name: str) -> tuple[np.ndarray, bool]:
 
 
 def _require_free(obstacles: list[Obstacle], x: np.ndarray, gammas: np.ndarray, name: str,
-                  single: bool):
-    inside = gammas < 1.0 - GAMMA_TOLERANCE
+                  single: bool, floors=None):
+    """Refuse a state with Γ below 1 (the inflated boundary), or below ``floors`` (K,) where given."""
+    floors = np.ones(len(obstacles)) if floors is None else np.asarray(floors)
+    inside = gammas < floors[:, None] - GAMMA_TOLERANCE
     if not np.any(inside):
         return
     k, b = (int(i) for i in np.argwhere(inside)[0])
     depth = -float(obstacles[k]._signed_distance(x[b:b + 1])[0])
     label = name if single else f"{name}[{b}]"
     raise NCDSError(f"{label} = {_fmt(x[b])} is inside obstacles[{k}] = {obstacles[k]}: "
-                    f"Γ = {gammas[k, b]:.4g} < 1, {depth:.4g} below its surface")
+                    f"Γ = {gammas[k, b]:.4g} < {floors[k]:.4g}, {depth:.4g} below its surface")
 
 
 def check_free(obstacles, points, name: str = "point"):
@@ -394,7 +408,14 @@ def _factor(r, n, lam_r, lam_t, v):
     return lam_t[:, None, None] * np.eye(D) + (lam_r - lam_t)[:, None, None] * outer
 
 
-def _modulation(obstacles, x, velocity, reactivity):
+def obstacles_velocity(weights: np.ndarray, velocities) -> np.ndarray:
+    """ẋ_o = Σ_k w_k ẋ_o,k / Σ_k w_k (B, D): the obstacles' velocities by the weights w_k (K, B), so
+    on obstacle k's boundary ẋ_o is its own (Khansari-Zadeh & Billard 2012, moving obstacles)."""
+    w = weights / np.maximum(weights.sum(axis=0, keepdims=True), 1e-300)
+    return np.einsum("kb,kd->bd", w, velocities)
+
+
+def _modulation(obstacles, x, velocity, reactivity, velocities=None):
     obstacles = as_obstacles(obstacles)
     arr, single = _states(obstacles, x, "state")
     B, D = arr.shape
@@ -408,16 +429,29 @@ def _modulation(obstacles, x, velocity, reactivity):
     if not obstacles:
         positive(reactivity, "reactivity")
         return G, v, single
+    if velocities is not None:
+        velocities = np.asarray(velocities, dtype=np.float64)
+        if velocities.shape != (len(obstacles), D) or not np.all(np.isfinite(velocities)):
+            raise NCDSError(f"obstacle velocities must be {len(obstacles)} × {D} finite numbers (one per obstacle), "
+                            f"got shape {velocities.shape}")
     gammas = np.stack([o._gamma(arr) for o in obstacles])
-    _require_free(obstacles, arr, gammas, "state", single)
-    gammas = np.maximum(gammas, 1.0)
-    lam_r, lam_t = eigenvalues(gammas, reactivity, obstacle_weights(gammas))
+    # Inside an obstacle's margin (Γ between its core and 1) λ_r < 0 turns an inward velocity
+    # outward; only the obstacle itself is refused.
+    _require_free(obstacles, arr, gammas, "state", single, [o.core_gamma for o in obstacles])
+    weights = obstacle_weights(np.maximum(gammas, 1.0))
+    moving = velocities is not None and np.any(velocities != 0)
+    if moving:                   # modulate the velocity relative to the obstacles
+        v_o = obstacles_velocity(weights, velocities)
+        v = v - v_o
+    lam_r, lam_t = eigenvalues(gammas, reactivity, weights)
     refs = np.stack([_unit(arr - o._reference_point(arr)) for o in obstacles])
     normals = np.stack([o._normal(arr) for o in obstacles])
     for k in reversed(range(len(obstacles))):
         M = _factor(refs[k], normals[k], lam_r[k], lam_t[k], v)
         v = np.einsum("bij,bj->bi", M, v)
         G = np.einsum("bij,bjk->bik", M, G)
+    if moving:
+        v = v + v_o
     return G, v, single
 
 
@@ -427,15 +461,20 @@ def modulation_matrix(obstacles, x, velocity, reactivity: float = 1.0) -> np.nda
     x, velocity: (D,) or (B, D) (one velocity may serve a batch). Returns (B, D, D), or
     (D, D) for one state; exactly I with no obstacles; several obstacles are combined as
     in the module docstring. G depends on f only through the tail tests nᵀf ≥ 0. A state
-    inside an obstacle raises :class:`NCDSError`.
+    inside an obstacle itself (not just its margin) raises :class:`NCDSError`.
     """
     G, _, single = _modulation(obstacles, x, velocity, reactivity)
     return G[0] if single else G
 
 
-def modulate(obstacles, x, velocity, reactivity: float = 1.0) -> np.ndarray:
-    """The modulated velocity x̂̇ = G(x) f(x) (paper eq. modulation): (B, D), or (D,)."""
-    _, v, single = _modulation(obstacles, x, velocity, reactivity)
+def modulate(obstacles, x, velocity, reactivity: float = 1.0, velocities=None) -> np.ndarray:
+    """The modulated velocity x̂̇ = G(x) f(x) (paper eq. modulation): (B, D), or (D,).
+
+    ``velocities`` (K, D), the obstacles' own velocities, makes them moving obstacles:
+    x̂̇ = G(x)(f(x) − ẋ_o) + ẋ_o, with ẋ_o their weighted velocity (``obstacles_velocity``) and
+    G's tail test made on f − ẋ_o (Khansari-Zadeh & Billard 2012). On obstacle k's boundary
+    the velocity relative to it has no inward normal part, so it still cannot be entered."""
+    _, v, single = _modulation(obstacles, x, velocity, reactivity, velocities)
     return v[0] if single else v
 
 

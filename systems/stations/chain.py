@@ -156,6 +156,7 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
     builder.Connect(plant_state, ctrl.GetInputPort("plant_state"))
     builder.Connect(ctrl.GetOutputPort("torque"), st.GetInputPort("actuation"))
     chain.ports.update({"state": state, "velocity": velocity, "saturated": ctrl.GetOutputPort("saturated"),
+                        "limited": ctrl.GetOutputPort("limited"),
                         "update_seconds": fieldsys.GetOutputPort("update_seconds")})
     for name in ("manifold_distance", "latent_state", "safety", "task_probabilities", "equilibrium"):
         if fieldsys.HasOutputPort(name):

@@ -1,8 +1,10 @@
 """What a run is measured by, per scenario kind (``simulate.run_scenario`` calls ``measure``).
 
 Common to all: scenario, skill, duration, wall seconds, real-time factor, the TCP path
-(p_WE every 10 ms), for latent skills the distance to the decoder's manifold, and with
-``on_fault: stop`` the systems that sent the safe stop, with when (``faults``). Then
+(p_WE every 10 ms), for latent skills the distance to the decoder's manifold, the share of
+samples in which the controller scaled the command down to the arm's limits
+(``velocity_limited_fraction``), and with ``on_fault: stop`` the systems that sent the safe
+stop, with when (``faults``). Then
 
 - planar: final in-plane and height error to the mapped target [mm], the paper's "DTWD" of
   the path against the mapped start demonstration [mm], cylinder clearance [m];
@@ -71,6 +73,8 @@ def measure(run, context, duration: float, wall: float) -> dict:
     if "manifold_distance" in run.loggers:
         r = log_of(run, context, "manifold_distance").ravel()
         out.update({"manifold_distance_max": float(r.max()), "manifold_distance_final": float(r[-1])})
+    if "limited" in run.loggers:    # the share of logged samples with the command scaled to the arm's limits
+        out["velocity_limited_fraction"] = float(np.mean(log_of(run, context, "limited") > 0))
     faults = {name.split(":", 1)[1]: log_of(run, context, name).ravel() for name in run.loggers if name.startswith("fault:")}
     if faults:
         first = {name: float(times[np.argmax(f > 0)]) for name, f in faults.items() if np.any(f > 0)}
