@@ -319,7 +319,7 @@ def test_station_rejects_what_is_not_a_joint_skill(data, line_skill):
 
 def test_meshcat_replay(data, tmp_path):
     # k = 1 keeps q̇ = −k (q − q*) within the joints' velocity limits from the scenario's start
-    # (k = 1.5 asks joint 7 for 2.85 rad/s, beyond its 2.61: the controller refuses that).
+    # (k = 1.5 asks joint 7 for 2.85 rad/s, beyond its 2.61: the controller would scale it down).
     result = simulate(load_scenario("joint_space"), LinearJointSkill(data, k=1.0), 0.3, html=tmp_path / "joint.html",
                       meshcat=Meshcat(port=0))
     html = (tmp_path / "joint.html").read_text()
