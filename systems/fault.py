@@ -5,9 +5,9 @@ a controller's desired velocity beyond ``FAULT_FACTOR`` times the arm's limits, 
 arm cannot follow at all (a skill far off its data can ask for tens of m/s). A desired
 velocity above the limits but within that bound is not a fault: the controller scales it
 down uniformly to the limits (the path kept, the speed reduced) and says so on its
-``limited`` output. The guarding systems — every
-skill system, ``ModulationSystem``, ``PhaseSwitch``, ``RiemannianModulationSystem`` and the
-two torque controllers — check every input they read and act on ``on_fault``:
+``limited`` output. The guarding systems — every skill system, ``ModulationSystem``,
+``PhaseSwitch``, ``RiemannianModulationSystem`` and the two torque controllers — check
+every input they read and act on ``on_fault``:
 
 * ``"raise"`` (the default): ``RuntimeError`` naming the system, the time, the port and the
   value, which ends a simulation there.
