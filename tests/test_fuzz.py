@@ -4,8 +4,8 @@ scenario YAML, demonstration files (.npz, CSV, robomimic .h5) and CLI option val
 Each input is either accepted (and then answers) or refused with one NCDSError line (the
 CLI: exit 1, or 2 for argparse, one stderr line, no traceback); nothing is written and
 nothing overwritten. The example counts are kept modest so that the file runs in about a
-minute; NCDS_FUZZ_SCALE=20 runs twenty times as many (how the faults fixed at the
-boundaries were found).
+minute, and at that scale they are the same on every run; NCDS_FUZZ_SCALE=20 draws twenty
+times as many fresh ones (how the faults fixed at the boundaries were found).
 """
 
 import contextlib
@@ -37,8 +37,10 @@ SCALE = int(os.environ.get("NCDS_FUZZ_SCALE", "1"))
 
 def fuzz(examples: int):
     """hypothesis settings: ``examples`` × SCALE examples, no deadline (a busy machine), no
-    example database (nothing written into the repository)."""
-    return settings(max_examples=examples * SCALE, deadline=None, database=None,
+    example database (nothing written into the repository). At the default scale the
+    examples are the same on every run (``derandomize``), so the suite is a fixed gate; a
+    larger NCDS_FUZZ_SCALE draws fresh ones, to look for new faults."""
+    return settings(max_examples=examples * SCALE, deadline=None, database=None, derandomize=SCALE == 1,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                            HealthCheck.data_too_large])
 

@@ -10,7 +10,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems import TableMap, VelocityFieldSystem, add_skill_chain, build_station, load_scenario, simulate
-from ncds_drake.systems.stations.scenario import Cylinder, Planar, Scenario
+from ncds_drake.systems.stations.scenario import Cylinder, Planar, Pose, Scenario, Sphere
 
 
 def test_table_map_round_trip():
@@ -100,6 +100,12 @@ def test_start_out_of_reach(line_skill):
 def test_bad_scenario_numbers_are_refused():
     with pytest.raises(NCDSError, match="radius and height > 0"):
         Scenario(space=Planar(obstacles=[Cylinder(radius=-0.01)]))
+    # an obstacle placed beyond its demonstration (found by tests/test_fuzz.py: -2 was an IndexError)
+    with pytest.raises(NCDSError, match=r"obstacle 0 on_demo must be a fraction in \[0, 1\].*got 1.5"):
+        Scenario(space=Planar(obstacles=[Cylinder(on_demo=1.5)]))
+    with pytest.raises(NCDSError, match=r"obstacle 0 on_demo must be a fraction in \[0, 1\].*got -2.0"):
+        Scenario(space=Pose(obstacles=[Sphere(on_demo=-2.0)]))
+    Scenario(space=Pose(obstacles=[Sphere(centre=[0.4, 0.0, 0.3], on_demo=-2.0)]))   # a centre needs no on_demo
     with pytest.raises(NCDSError, match="duration must be a positive"):
         Scenario(duration=0.0)
 

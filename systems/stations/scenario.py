@@ -210,6 +210,9 @@ def check_scenario(s: Scenario) -> None:
             if not (c.radius > 0 and c.height > 0 and c.margin >= 0):
                 raise NCDSError(f"scenario {s.name!r}: obstacle {k} needs radius and height > 0 and margin >= 0, "
                                 f"got {c}")
+            if not (np.isfinite(c.on_demo) and (c.on_demo < 0 or c.on_demo <= 1)):
+                raise NCDSError(f"scenario {s.name!r}: obstacle {k} on_demo must be a fraction in [0, 1] of the way "
+                                f"along the start demonstration, or negative to stand at xy; got {c.on_demo!r}")
     if isinstance(sp, Pose):
         if len(sp.centre) != 3:
             raise NCDSError(f"scenario {s.name!r}: space.centre of a Pose space is world (x, y, z), got {sp.centre}")
@@ -218,6 +221,9 @@ def check_scenario(s: Scenario) -> None:
             positive(f"obstacle {k} weight", o.weight)
             if o.centre and len(o.centre) != 3:
                 raise NCDSError(f"scenario {s.name!r}: obstacle {k} centre must be world (x, y, z), got {o.centre}")
+            if not o.centre and not (np.isfinite(o.on_demo) and 0 <= o.on_demo <= 1):
+                raise NCDSError(f"scenario {s.name!r}: obstacle {k} on_demo must be a fraction in [0, 1] of the way "
+                                f"along demonstration 0 (or give its centre); got {o.on_demo!r}")
             last = 0.0
             for step in o.schedule:
                 if len(step) != 4 or not np.all(np.isfinite(step)) or not step[0] > last:

@@ -184,7 +184,7 @@ def cylinders_on_table(scenario: Scenario, skill, table_map: TableMap) -> list:
     for k, spec in enumerate(scenario.space.obstacles):
         if spec.on_demo >= 0:
             demo = demo_for_placement(scenario, skill, scenario.start_demo, f"obstacle {k}")
-            xy = table_map.to_world(demo[int(round(min(spec.on_demo, 1.0) * (len(demo) - 1)))])[:2]
+            xy = table_map.to_world(demo[int(round(spec.on_demo * (len(demo) - 1)))])[:2]
         else:
             xy = np.asarray(spec.xy, dtype=float)
         out.append((xy, spec.radius, spec.height, spec.margin))
