@@ -64,6 +64,11 @@ def test_dataset_rejects_bad_demonstrations():
     p, v, t = _demo(10)
     with pytest.raises(NCDSError, match="shape"):
         Dataset("shape", [p], [v[:, :1]], [t], target=np.zeros(2))
+    # a rotation-vector triple that does not fit the coordinates (found by tests/test_fuzz.py
+    # as a skill file that loaded with orientation [0] on a 2-D dataset)
+    for bad in ([0], [-1], [0, 1]):
+        with pytest.raises(NCDSError, match=r"orientation holds the start of each rotation-vector triple.*got \["):
+            Dataset("orientation", [p], [v], [t], target=np.zeros(2), orientation=bad)
 
 
 def test_preprocess_refuses_to_drop_everything():

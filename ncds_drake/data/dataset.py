@@ -33,6 +33,10 @@ class Dataset:
         self.times = [np.asarray(t, dtype=np.float64).reshape(-1) for t in self.times]
         self.target = np.asarray(self.target, dtype=np.float64).reshape(-1)
         D = self.target.shape[0]
+        starts = self.orientation
+        if any(i < 0 or i + 3 > D for i in starts) or any(b - a < 3 for a, b in zip(starts, starts[1:])):
+            raise NCDSError(f"dataset {self.name!r}: orientation holds the start of each rotation-vector triple, "
+                            f"increasing, non-overlapping and within the {D} coordinates; got {list(starts)}")
         if not (len(self.positions) == len(self.velocities) == len(self.times)):
             raise NCDSError(f"dataset {self.name!r}: positions, velocities and times differ in count")
         for i, (p, v, t) in enumerate(zip(self.positions, self.velocities, self.times)):
