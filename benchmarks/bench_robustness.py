@@ -11,9 +11,9 @@ Every run draws, from a seed derived from (scenario, run index):
   direction, applied by fixing the plant's spatial-force input between simulation segments;
 - where the scenario has an obstacle: its placement near the path and a pursuit of the hand
   at 0–0.2 m/s for 0.5–1.5 s (``PursuingObstacles``), never closer to the target than its
-  extent + 1 cm; a planar modulation gets the obstacles' velocities too and bends the velocity
-  relative to them (``modulate``'s ``velocities``); the safety region's latent modulation
-  has no obstacle velocity;
+  extent + 1 cm; the modulation gets the obstacles' velocities too and bends the velocity
+  relative to them (planar: ``modulate``'s ``velocities``; the safety region's latent
+  modulation: ``SafetyField.modulate_relative``);
 - joint measurement noise (σ_q = 1e-4 rad, σ_v = 1e-3 rad/s, ``JointMeasurementNoise``) on
   everything the chain measures, and one arm actuator's effort limit halved (or none).
 push_recovery's runs are the push curve: at rest at the target, a grid of magnitudes ×
@@ -79,6 +79,7 @@ Q_TOLERANCE = 1e-3                                             # rad beyond the 
 VELOCITY_LIMIT = np.array([2.175] * 4 + [2.61] * 3)            # rad/s (panda_facts)
 CLEARANCE_PERIOD = 0.005   # s between clearance samples (the hand moves < 1 mm in between)
 OBSTACLE_PERIOD = 0.005    # s between the moving obstacles' steps
+PUSH_AFTER = 0.3           # s after a push still counted as its motion (velocity limits by cause)
 ROLLOUT_DT = 0.02          # s, the undisturbed field's rollout (the reach a run can have)
 OUTSIDE = 0.05            # a start is outside the demos' region beyond 5 % of their box's diagonal
 
@@ -392,6 +393,20 @@ def simulate_run(task) -> dict:
     return judge(built, context, run, x, stopped, time.perf_counter() - start_wall)
 
 
+def command_velocity_violations(run: dict, v: np.ndarray, dt: float, faults: dict) -> int:
+    """Plant steps with a joint beyond its velocity limit that the command answers for: not
+    while the push acts or within ``PUSH_AFTER`` s after it, and not after a safe stop. A safe
+    stop's excursions are the stop's own (τ_g − D_stop q̇ does not brake the arm: it coasts,
+    and with a halved actuator may sag); they are in the "any cause" count."""
+    t = np.arange(len(v)) * dt
+    push = run["push"]
+    pushed = (t >= push["start"]) & (t <= push["start"] + push["duration"] + PUSH_AFTER) \
+        if np.any(np.asarray(push["force"]) != 0) else np.zeros(len(t), dtype=bool)
+    stopped = t >= min(faults.values()) if faults else np.zeros(len(t), dtype=bool)
+    beyond = np.any(np.abs(v) > VELOCITY_LIMIT, axis=1) if len(v) else np.zeros(0, dtype=bool)
+    return int(np.count_nonzero(beyond & ~pushed & ~stopped))
+
+
 def judge(built: Built, context, run: dict, x, stopped, wall: float) -> dict:
     """The run's record: torques, limits, clearance, final error (module docstring)."""
     st = built.station
@@ -416,6 +431,7 @@ def judge(built: Built, context, run: dict, x, stopped, wall: float) -> dict:
            "q_violations": int(np.count_nonzero((q < lower - Q_TOLERANCE) | (q > upper + Q_TOLERANCE))),
            "max_q_excess_rad": float(q_excess),
            "v_violations": int(np.count_nonzero(np.abs(v) > VELOCITY_LIMIT)),
+           "v_violations_command": command_velocity_violations(run, v, st.scenario.time_step, faults),
            "max_v_ratio": float((np.abs(v) / VELOCITY_LIMIT).max()) if len(v) else 0.0,
            "final_error_mm": final_error_mm(built, context), "x": np.asarray(x).tolist(), "wall_s": wall}
     if "magnitude" in run:
@@ -474,6 +490,7 @@ def summary(records: list) -> dict:
                      "nonfinite_torque_runs": count("nonfinite_torque"),
                      "torque_limit_runs": count("torque_violations"), "joint_limit_runs": count("q_violations"),
                      "velocity_limit_runs": count("v_violations"),
+                     "velocity_limit_command_runs": count("v_violations_command"),
                      "max_torque_ratio": max(r["max_torque_ratio"] for r in rs),
                      "max_q_excess_rad": max(r["max_q_excess_rad"] for r in rs),
                      "max_v_ratio": max(r["max_v_ratio"] for r in rs),
@@ -536,19 +553,22 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
     rows = []
     for name, r in s.items():
         clean = r["nonfinite_torque_runs"] == 0 and r["torque_limit_runs"] == r["joint_limit_runs"] == 0 \
-            and r["velocity_limit_runs"] == 0 and not r["entries"]
+            and r["velocity_limit_command_runs"] == 0 and not r["entries"]
         rows.append([name, r["runs"], r["outside_starts"], f"{r['horizon_s']:g}", r["stopped"],
                      r["nonfinite_torque_runs"], f"{r['torque_limit_runs']} ({r['max_torque_ratio']:.2f})",
                      f"{r['joint_limit_runs']} ({max(0.0, 1e3 * r['max_q_excess_rad']):.1f})",
-                     f"{r['velocity_limit_runs']} ({r['max_v_ratio']:.2f})",
+                     f"{r['velocity_limit_command_runs']} / {r['velocity_limit_runs']} ({r['max_v_ratio']:.2f})",
                      "" if r["entries"] is None else f"{r['entries']} ({1e3 * r['min_clearance_m']:.1f})",
                      f"{r['reached']}/{r['runs']}", "n/a" if r["reachable"] is None else r["reachable"],
                      f"{r['worst_final_error_mm']:.1f}", verdict(clean)])
     total = sum(r["runs"] for r in s.values())
     bad = {k: sum(r[k] or 0 for r in s.values()) for k in ("nonfinite_torque_runs", "torque_limit_runs",
-                                                            "joint_limit_runs", "velocity_limit_runs", "entries")}
+                                                            "joint_limit_runs", "velocity_limit_command_runs",
+                                                            "entries", "velocity_limit_runs")}
     targets = [["runs", total, "≥ 1000", verdict(total >= 1000)]]
-    targets += [[k.replace("_", " "), v, "0", verdict(v == 0)] for k, v in bad.items()]
+    targets += [[k.replace("_", " "), v, "0", verdict(v == 0)] for k, v in bad.items() if k != "velocity_limit_runs"]
+    targets += [["velocity limit runs, any cause (pushes, a safe stop under a push)", bad["velocity_limit_runs"],
+                 "reported", ""]]
     curve_rows = [[f"{r['magnitude_n']:g}", r["runs"], r["returned"], f"{100 * r['returned'] / r['runs']:.0f} %",
                    ", ".join(f"{d} s: {ok}/{n}" for d, (ok, n) in r["by_duration"].items()),
                    f"{r['worst_final_error_mm']:.1f}"]
@@ -558,7 +578,7 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
             + table(["target", "value", "wanted", ""], targets)
             + "\n\n" + table(["scenario", "runs", "starts outside", "horizon [s]", "stopped", "non-finite torque",
                               "torque > limit (max |τ|/limit)", "q beyond limits (max mrad)",
-                              "|v| > limit (max |v|/limit)", "obstacle entries (min clearance mm)",
+                              "|v| > limit: by the command / any cause (max |v|/limit)", "obstacle entries (min clearance mm)",
                               f"reached ≤ {REACHED_MM:g} mm", "undisturbed field reaches", "worst final error [mm]",
                               "clean"], rows)
             + f"\n\nColumns count runs (a run violates a limit if any plant step does). Every run simulates "
@@ -577,7 +597,11 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
               "\"stop\" the guard sent its safe stop. How they stopped (runs): "
             + "; ".join(f"{n}: " + ", ".join(f"{k} ({c})" for k, c in r["stop_kinds"].items())
                         for n, r in s.items() if r["stop_kinds"])
-            + ". One message per scenario is in the JSON (`stop_reasons`)."
+            + ". One message per scenario is in the JSON (`stop_reasons`). A joint beyond its velocity limit counts "
+              f"\"by the command\" unless a push acts or acted less than {PUSH_AFTER:g} s before, or a safe stop "
+              "was on (the stop's damping does not brake the arm, so its excursions are counted under \"any "
+              "cause\" only); the controllers scale a desired velocity down to 80 % of the joints' limits "
+              "(`JOINT_SPEED_SHARE`)."
             + f"\n\n## Push curve (push_recovery)\n\nAt rest at the target, a push at t = {PUSH_START:g} s, "
               f"{PUSH_DIRECTIONS} horizontal directions × durations {', '.join(f'{d:g}' for d in PUSH_DURATIONS)} s, "
               f"noise on, full effort limits; returned = within 5 mm of the target at {PUSH_HORIZON:g} s.\n\n"

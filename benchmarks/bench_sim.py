@@ -6,7 +6,8 @@
 - push_recovery: a 20 N push for 0.2 s; the hand ends within 1 mm of the target, and the
   distance to the unperturbed run shrinks over time;
 - obstacle: minimum clearance > 0 over 25 starts on a grid around the demos, all reach
-  the target (within 5 mm);
+  the target (within 5 mm); the same from every demonstration's start (the scenario's
+  own), and demo 0's without the turn towards the target (``towards_target: false``);
 - real-time factor ≥ 1.0 for 10 s of draw_lasa (plant 1 kHz, field 200 Hz), without and
   with Meshcat (recording the replay).
 Run: python benchmarks/bench_sim.py [--skill FILE] [--grid 5]
@@ -86,7 +87,24 @@ def main():
         errors.append(r["final_error_mm"])
         print(f"  start {np.round(x, 1)}: clearance {1e3 * r['min_clearance_m']:.1f} mm, "
               f"final error {r['final_error_mm']:.2f} mm", flush=True)
+    demo_runs = {}                # the scenario's own start, and every other demo's, as the user runs it
+    for k in range(len(skill.dataset.positions)):
+        try:
+            demo_runs[k] = simulate(dataclasses.replace(scn, start_demo=k), skill)
+        except NCDSError:
+            continue
+        print(f"  demo {k} start: final error {demo_runs[k]['final_error_mm']:.2f} mm", flush=True)
+    unturned = simulate(dataclasses.replace(scn, space=dataclasses.replace(scn.space, towards_target=False)), skill)
     n = len(clearances)
+    demo_errors = [r["final_error_mm"] for r in demo_runs.values()]
+    rows += [[f"obstacle: from the demos' starts, reaching the target (≤ 5 mm; {len(demo_runs)} of "
+              f"{len(skill.dataset.positions)} starts clear of it)", f"{sum(e <= 5 for e in demo_errors)} of "
+              f"{len(demo_runs)}", f"{len(demo_runs)} of {len(demo_runs)}", verdict(all(e <= 5 for e in demo_errors))],
+             ["obstacle: from the demos' starts, worst final error / min clearance",
+              f"{max(demo_errors):.2f} mm / {1e3 * min(r['min_clearance_m'] for r in demo_runs.values()):.1f} mm",
+              "", ""],
+             [f"obstacle: demo {scn.start_demo}'s start without the turn towards the target (`towards_target: "
+              "false`): final error", f"{unturned['final_error_mm']:.1f} mm", "", "reported"]]
     rows += [[f"obstacle: min clearance over {n} grid starts ({refused} refused: inside the obstacle)",
               f"{1e3 * min(clearances):.1f} mm", "> 0", verdict(min(clearances) > 0)],
              ["obstacle: starts reaching the target (≤ 5 mm)", f"{sum(e <= 5 for e in errors)} of {n}",
@@ -102,7 +120,11 @@ def main():
            "push_recovery": {**{k: pushed[k] for k in keys}, "gap_mm": (1e3 * gap).tolist(), "times": t.tolist(),
                              "gap_shrinks_after_peak": shrinking},
            "obstacle": {"starts": len(clearances) + refused, "refused": refused, "min_clearance_m": clearances,
-                        "final_error_mm": errors}}
+                        "final_error_mm": errors,
+                        "demo_starts": {k: {key: r[key] for key in ("final_error_mm", "min_clearance_m",
+                                                                    "path_paper_dtwd_mm", "real_time_factor")}
+                                        for k, r in demo_runs.items()},
+                        "demo_start_without_turn": {key: unturned[key] for key in ("final_error_mm", "min_clearance_m")}}}
     write_report("simulation", "Drake scenarios on the simulated Panda", body, raw)
 
 

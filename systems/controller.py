@@ -29,7 +29,9 @@ The law, with E the controlled frame (``panda_tcp`` by default) and everything i
 Torques are clipped to the actuators' effort limits. Clipping is never silent: the
 ``saturated`` output is 1.0 on every evaluation where some actuator was clipped (log it
 with a VectorLogSink to count saturated steps). A desired twist above Franka's Cartesian
-speed limits is scaled down uniformly to them (``limited``). NaN or inf on any input, or a
+speed limits is scaled down uniformly to them (``limited``), and so is one whose least-norm
+joint velocity Jᵀ(JJᵀ)⁻¹V_des needs more than ``JOINT_SPEED_SHARE`` of a joint's velocity
+limit (Franka stops on a joint velocity beyond its limit). NaN or inf on any input, or a
 twist beyond twice those limits, raises ``RuntimeError`` naming the port, or with
 ``on_fault="stop"`` sends the safe stop and sets ``fault`` (``ncds_drake.systems.fault``).
 
@@ -48,7 +50,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from scipy.linalg import lapack
 
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
-from ncds_drake.systems.torque_command import TorqueCommandSystem, index_of
+from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE, TorqueCommandSystem, index_of
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,7 @@ class ImpedanceGains:
 #: rotation, 1.7 m/s translation): above them it is scaled down to them, beyond twice them a fault.
 CARTESIAN_SPEED_LIMIT = np.repeat([2.5, 1.7], 3)
 FLOOR = 1e-9   # eigenvalues of Λ⁻¹ below FLOOR · the largest are raised to it
+JOINT_DAMPING = 1e-4   # δ of the damped least-norm joint velocity [m², rad²]
 
 
 def _symmetric_sqrt(A: np.ndarray) -> np.ndarray:
@@ -127,8 +130,9 @@ class CartesianImpedanceController(TorqueCommandSystem):
       * ``torque``: actuation for ``plant.get_actuation_input_port()``
         (``plant.num_actuated_dofs()``), clipped to the effort limits.
       * ``saturated``: [1.0] if any actuator was clipped on this evaluation, else [0.0].
-      * ``limited``: [1.0] if the desired twist had a component above ``CARTESIAN_SPEED_LIMIT``
-        and was scaled down uniformly to it (direction kept).
+      * ``limited``: [1.0] if the desired twist had a component above ``CARTESIAN_SPEED_LIMIT``,
+        or needed more than ``JOINT_SPEED_SHARE`` of a joint's velocity limit, and was scaled
+        down uniformly (direction kept).
       * ``fault``: [1.0] if an input was bad (NaN or inf; a desired twist component beyond
         twice ``CARTESIAN_SPEED_LIMIT``) and ``on_fault="stop"`` sent the safe stop
         (``ncds_drake.systems.fault``); with ``"raise"`` such an input raises ``RuntimeError``.
@@ -162,6 +166,7 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._finger_q = index_of([joint.position_start() for joint in fingers])
         self._finger_v = index_of([joint.velocity_start() for joint in fingers])
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
+        self._joint_speed_limit = plant.GetVelocityUpperLimits()[self._arm_v]
 
         q_nominal = np.asarray(q_nominal, dtype=float).ravel()
         if q_nominal.size not in (len(arm), len(arm) + len(fingers)) or not np.all(np.isfinite(q_nominal)):
@@ -225,7 +230,15 @@ class CartesianImpedanceController(TorqueCommandSystem):
         w = self._two_zeta / np.sqrt(mu) * np.dot(SQ_T, V_err) - np.dot(SQ_T, null) / mu
         return np.dot(SQ_T.T, w)
 
-    def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> np.ndarray:
+    def joint_speed_ratio(self, J_WE: np.ndarray, V_WE_des: np.ndarray) -> float:
+        """max_i |q̇_i| / q̇_max,i of the least-norm joint velocity q̇ = Jᵀ(J Jᵀ + δI)⁻¹ V_des that
+        realizes the desired twist (δ = ``JOINT_DAMPING``: bounded near a singularity)."""
+        JJt = np.dot(J_WE, J_WE.T)
+        JJt.flat[::7] += JOINT_DAMPING
+        q_dot = np.dot(J_WE.T, np.linalg.solve(JJt, V_WE_des))
+        return float((np.abs(q_dot) / self._joint_speed_limit).max())
+
+    def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool]:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         X_WE_des = self._pose_port.Eval(context)
 
@@ -233,6 +246,9 @@ class CartesianImpedanceController(TorqueCommandSystem):
         q, v = x[:self._nq], x[self._nq:]
         J_WE = np.ascontiguousarray(plant.CalcJacobianSpatialVelocity(
             ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world, self._world)[:, self._arm_v])
+        ratio = self.joint_speed_ratio(J_WE, V_WE_des) / JOINT_SPEED_SHARE
+        if ratio > 1.0:                   # the joints would need more than their share of the limits
+            V_WE_des = V_WE_des / ratio
         M = plant.CalcMassMatrix(ctx)[self._arm_vv]
         tau_g = -plant.CalcGravityGeneralizedForces(ctx)
         v_arm = v[self._arm_v]
@@ -248,4 +264,4 @@ class CartesianImpedanceController(TorqueCommandSystem):
         tau[self._arm_v] = np.dot(J_WE.T, F) + tau0 + tau_g[self._arm_v]
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_nominal_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
-        return tau
+        return tau, ratio > 1.0

@@ -27,7 +27,7 @@ import numpy as np
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS
-from ncds_drake.systems.torque_command import TorqueCommandSystem, index_of
+from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE, TorqueCommandSystem, index_of
 
 
 @dataclass(frozen=True)
@@ -79,8 +79,8 @@ class JointVelocityController(TorqueCommandSystem):
     rad/s (the skill's output). ``torque`` goes to ``plant.get_actuation_input_port()``
     (``plant.num_actuated_dofs()``: arm and fingers), clipped to the effort limits;
     ``saturated`` is [1.0] if any actuator was clipped, else [0.0]; ``limited`` is [1.0] when
-    q̇_des was above the joints' velocity limits and was scaled down uniformly to them (the
-    path kept); ``fault`` is [1.0] when an input was bad (NaN or inf, a q̇_des beyond twice
+    q̇_des was above ``JOINT_SPEED_SHARE`` of the joints' velocity limits and was scaled down
+    uniformly to it (the path kept); ``fault`` is [1.0] when an input was bad (NaN or inf, a q̇_des beyond twice
     those limits) and ``on_fault="stop"`` sent the safe stop (``ncds_drake.systems.fault``). The
     outputs depend on the inputs only (no algebraic loop with a discrete plant). ``plant``
     must be finalized; the controller keeps its own plant context.
@@ -113,13 +113,13 @@ class JointVelocityController(TorqueCommandSystem):
         self._state_port = self.DeclareVectorInputPort("plant_state", nx)
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", len(ARM_JOINTS))
         self._declare_command(plant, self._state_port, self._velocity_port, [], "inverse-dynamics command", on_fault,
-                              plant.GetVelocityUpperLimits()[self._arm_v])
+                              plant.GetVelocityUpperLimits()[self._arm_v], JOINT_SPEED_SHARE)
 
     @property
     def gains(self) -> JointVelocityGains:
         return self._gains
 
-    def _tau(self, context, x: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+    def _tau(self, context, x: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, bool]:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]
@@ -130,4 +130,4 @@ class JointVelocityController(TorqueCommandSystem):
         tau = np.dot(plant.CalcMassMatrix(ctx), vdot_des) + plant.CalcBiasTerm(ctx) + tau_g
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
-        return tau
+        return tau, False

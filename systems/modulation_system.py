@@ -34,17 +34,26 @@ class ModulationSystem(LeafSystem):
     - ``obstacle_velocities`` (K·D, K the constructor's obstacles): their velocities, stacked,
       for moving obstacles: the velocity relative to them is modulated (``modulate``'s
       ``velocities``), so one coming at the hand pushes it away. Unconnected: at rest.
-    - output ``velocity`` (D): G(x) f(x), see :func:`ncds_drake.modulation.modulate`.
+    - output ``velocity`` (D): G(x) f(x), see :func:`ncds_drake.modulation.modulate`; with
+      ``target`` (the skill's x*), f's direction is first turned towards it near the
+      obstacles (``safety.convergence``), which frees a hand held on a boundary where the
+      field's tangential part changes sign.
 
     A state inside an obstacle, or NaN or inf on an input, raises ``RuntimeError`` with the
     reason, which stops a simulation there (``on_fault="raise"``), or sends a zero velocity
     with ``fault`` = [1.0] (``"stop"``, ``ncds_drake.systems.fault``).
     """
 
-    def __init__(self, obstacles, dim: int, reactivity: float = 1.0, on_fault: str = "raise"):
+    def __init__(self, obstacles, dim: int, reactivity: float = 1.0, on_fault: str = "raise", target=None):
         super().__init__()
         self.on_fault = checked_mode(on_fault)
         self._dim = positive_int(dim, "dim")
+        self._target = None
+        if target is not None:
+            self._target = np.asarray(target, dtype=np.float64)
+            if self._target.shape != (self._dim,) or not np.all(np.isfinite(self._target)):
+                raise NCDSError(f"ModulationSystem: the target must be {self._dim} finite numbers, got "
+                                f"{np.shape(target)}")
         self._reactivity = positive(reactivity, "reactivity")
         self._obstacles = self._checked(obstacles)
         self._state = self.DeclareVectorInputPort("state", self._dim)
@@ -99,7 +108,7 @@ class ModulationSystem(LeafSystem):
                     raise NCDSError(f"input port 'obstacle_velocities' has {len(velocities)} entries for "
                                     f"{len(obstacles)} obstacles of dimension {self._dim}")
                 velocities = velocities.reshape(len(obstacles), self._dim)
-            value.set_value((modulate(obstacles, x, f, self._reactivity, velocities), False))
+            value.set_value((modulate(obstacles, x, f, self._reactivity, velocities, self._target), False))
         except NCDSError as exc:
             if self.on_fault == "raise":
                 raise fault_error(self, context, str(exc)) from None

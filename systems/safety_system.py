@@ -32,6 +32,7 @@ class ModulatedSkillSystem(SkillSystem):
         input_ports:
         - state
         - obstacles
+        - obstacle_velocities (optional)
         output_ports:
         - velocity
         - update_seconds
@@ -41,7 +42,9 @@ class ModulatedSkillSystem(SkillSystem):
         - manifold_distance
 
     ``state`` (D) is the measured ambient state, ``obstacles`` (K·P) the obstacle centres
-    in the skill's position coordinates, stacked. Each period the state is encoded,
+    in the skill's position coordinates, stacked, and ``obstacle_velocities`` (K·P, optional:
+    unconnected means at rest) theirs; with them the modulation bends the velocity relative
+    to the obstacles' motion (``SafetyField.modulate``). Each period the state is encoded,
     u = Φ⁻¹(x) = [z, z_e], the latent field is modulated at z by the guards for these
     centres and the result pushed forward; ``velocity`` (D) holds ẋ, ``latent_state`` (d) z,
     ``safety`` (2) [S_D, S_O] at z and ``manifold_distance`` (1) ‖z_e‖. The query is the
@@ -60,6 +63,7 @@ class ModulatedSkillSystem(SkillSystem):
         if compile and skill.compiled is None:
             skill.compile(progress=True)
         self._obstacles = self.DeclareVectorInputPort("obstacles", skill.obstacle_size)
+        self._obstacle_velocities = self.DeclareVectorInputPort("obstacle_velocities", skill.obstacle_size)
         self._latent = self.DeclareDiscreteState(skill.latent_dim)
         self._safety = self.DeclareDiscreteState(2)
         self._distance = self.DeclareDiscreteState(1)
@@ -71,7 +75,9 @@ class ModulatedSkillSystem(SkillSystem):
     def query(self, context, x: np.ndarray) -> dict:
         if not self._obstacles.HasValue(context):
             raise NCDSError("the obstacles port is not connected: give the obstacle centres (skill coordinates)")
-        v, u, S = self.skill.fast_query(x, self._obstacles.Eval(context))
+        moving = self._obstacle_velocities
+        velocities = moving.Eval(context) if moving.HasValue(context) else None
+        v, u, S = self.skill.fast_query(x, self._obstacles.Eval(context), velocities)
         d = self.skill.latent_dim
         return {self._velocity: v[0], self._latent: u[0, :d], self._safety: S[0], self._distance: [np.linalg.norm(u[0, d:])]}
 

@@ -25,24 +25,32 @@ def selected_rows(B: np.ndarray) -> np.ndarray | None:
     selection[rows, np.arange(B.shape[1])] = 1.0
     return rows if np.array_equal(B, selection) else None
 
+#: A desired joint velocity above this share of a joint's velocity limit is scaled down to it:
+#: the rest is headroom for tracking, noise and pushes (Franka stops beyond the limit itself).
+JOINT_SPEED_SHARE = 0.8
+
 
 class TorqueCommandSystem(LeafSystem):
-    """Base of the controllers: a subclass computes τ (all generalized forces) in
-    ``_tau(context, x, v_des)`` from the plant state x and the desired velocity and calls
+    """Base of the controllers: a subclass computes (τ (all generalized forces), whether it
+    scaled the desired velocity down further) in ``_tau(context, x, v_des)`` from the plant
+    state x and the desired velocity (already within ``velocity_limit``) and calls
     ``_declare_command`` once its input ports exist. The clipped actuation goes to
     ``torque``; ``saturated`` is 1.0 whenever some actuator was clipped; ``limited`` is 1.0
-    whenever the desired velocity was above the arm's limits and was scaled down uniformly
-    to them; ``fault`` is 1.0 when an input was bad (NaN, inf, a desired velocity beyond
-    ``FAULT_FACTOR`` × the limits) and ``on_fault="stop"`` sent the safe stop instead
-    (``ncds_drake.systems.fault``: τ_g(q) − D_stop q̇, zero torque when the plant state is
-    bad; with ``"raise"`` a bad input raises ``RuntimeError``).
+    whenever the desired velocity was above the arm's limits (for joint velocities
+    ``JOINT_SPEED_SHARE`` of them) and was scaled down uniformly to them; ``fault`` is 1.0
+    when an input was bad (NaN, inf, a desired velocity beyond ``FAULT_FACTOR`` × the limits)
+    and ``on_fault="stop"`` sent the safe stop instead (``ncds_drake.systems.fault``:
+    τ_g(q) − D_stop q̇, zero torque when the plant state is bad; with ``"raise"`` a bad
+    input raises ``RuntimeError``).
 
     The subclass sets ``_plant``, ``_plant_context``, ``_nq``, ``_nv``, ``_arm_v``,
     ``_finger_v`` and ``_gains`` (with ``finger_damping``) before ``_declare_command``.
     """
 
     def _declare_command(self, plant, state_port, velocity_port, ports: list, description: str, on_fault: str,
-                         velocity_limit: np.ndarray) -> None:
+                         velocity_limit: np.ndarray, share: float = 1.0) -> None:
+        """``velocity_limit``: the desired velocity's limits; above ``share`` of them it is scaled
+        down to that share, beyond ``FAULT_FACTOR`` × them it is a fault."""
         self.on_fault = checked_mode(on_fault)
         self._B = plant.MakeActuationMatrix()  # nv × nu selection matrix
         rows = selected_rows(self._B)
@@ -52,6 +60,7 @@ class TorqueCommandSystem(LeafSystem):
         self._lower_limit = -self._effort_limit
         self._state_port_checked, self._velocity_port_checked = state_port, velocity_port
         self.velocity_limit = np.asarray(velocity_limit, dtype=float)
+        self._scaled_limit = share * self.velocity_limit
         ports = [state_port, velocity_port, *ports]
         self._checked_ports = [(port, FAULT_FACTOR * self.velocity_limit if port is velocity_port else None)
                                for port in ports]
@@ -102,9 +111,10 @@ class TorqueCommandSystem(LeafSystem):
         limited = False
         if problem is None:
             v_des = self._velocity_port_checked.Eval(context)
-            ratio = float((np.abs(v_des) / self.velocity_limit).max())
+            ratio = float((np.abs(v_des) / self._scaled_limit).max())
             limited = ratio > 1.0
-            tau = self._tau(context, x, v_des / ratio if limited else v_des)
+            tau, scaled = self._tau(context, x, v_des / ratio if limited else v_des)
+            limited = limited or scaled
         else:
             tau = self._stop_tau(x)
         u = tau[self._actuated] if self._actuated is not None else self._B.T @ tau

@@ -77,7 +77,8 @@ def skill_cases(pose_modulated, shape_conditional):
         "plain": (skill_system(angle, on_fault="stop"), skill_system(angle), {"state": np.array([-10.0, 20.0])}),
         "latent": (skill_system(pose, on_fault="stop"), skill_system(pose), {"state": x_pose}),
         "modulated": (skill_system(pose_modulated, on_fault="stop"), skill_system(pose_modulated),
-                      {"state": x_mod, "obstacles": np.asarray(pose_modulated.field.obstacles[0].center, float)}),
+                      {"state": x_mod, "obstacles": np.asarray(pose_modulated.field.obstacles[0].center, float),
+                       "obstacle_velocities": np.array([0.05, 0.0, -0.02])}),
         "conditional": (skill_system(shape_conditional, on_fault="stop"), skill_system(shape_conditional),
                         {"state": np.array([-10.0, 20.0]), "condition": np.array([1.0])}),
     }
@@ -314,6 +315,42 @@ def test_a_desired_velocity_above_the_limits_is_scaled_to_them(plant):
         assert controller.GetOutputPort("limited").Eval(context)[0] == 1.0
         assert controller.GetOutputPort("fault").Eval(context)[0] == 0.0
         x = values["plant_state"]
-        law = controller._tau(context, x, fast / 1.5)
+        ratio = float((np.abs(fast) / controller._scaled_limit).max())      # to the share of the limits
+        law, _ = controller._tau(context, x, fast / ratio)
         limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
         np.testing.assert_allclose(tau, np.clip(plant.MakeActuationMatrix().T @ law, -limit, limit), rtol=1e-12)
+
+
+def test_a_twist_the_joints_cannot_follow_is_scaled_to_their_share(plant):
+    """A twist within Franka's Cartesian limits whose least-norm joint velocity needs more than
+    JOINT_SPEED_SHARE of a joint's limit is scaled down to that share (``limited`` = 1), and
+    the torque is the law's at the scaled twist; a slow twist is left alone."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE
+    controller = CartesianImpedanceController(plant)
+    context = controller.CreateDefaultContext()
+    x = np.zeros(plant.num_positions() + plant.num_velocities())
+    x[:plant.num_positions()] = plant.GetPositions(plant.CreateDefaultContext())
+    x[:7] = HOME_Q[:7]
+    controller.GetInputPort("plant_state").FixValue(context, x)
+    controller.GetInputPort("desired_pose").FixValue(context, RigidTransform())
+    sub = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(sub, x)
+    J = plant.CalcJacobianSpatialVelocity(sub, JacobianWrtVariable.kV, plant.GetFrameByName(TCP_FRAME),
+                                          np.zeros(3), plant.world_frame(), plant.world_frame())[:, :7]
+    limit = plant.GetVelocityUpperLimits()[:7]
+    effort = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
+    for twist, scaled in ((np.r_[2.4, 0.0, 0.0, 0.0, 0.0, 1.6], True), (np.r_[0.0, 0.0, 0.1, 0.05, 0.0, 0.0], False)):
+        assert np.all(np.abs(twist) <= CARTESIAN_SPEED_LIMIT)
+        controller.GetInputPort("desired_velocity").FixValue(context, twist)
+        ratio = controller.joint_speed_ratio(J, twist) / JOINT_SPEED_SHARE
+        assert (ratio > 1.0) == scaled
+        assert controller.GetOutputPort("limited").Eval(context)[0] == float(scaled)
+        assert controller.GetOutputPort("fault").Eval(context)[0] == 0.0
+        law, _ = controller._tau(context, x, twist / max(ratio, 1.0))      # at the share: not scaled again
+        np.testing.assert_allclose(controller.GetOutputPort("torque").Eval(context),
+                                   np.clip(plant.MakeActuationMatrix().T @ law, -effort, effort), rtol=1e-12)
+        if scaled:                   # the undamped least-norm velocity of the scaled twist: at the share
+            q_dot = np.linalg.lstsq(J, twist / ratio, rcond=None)[0]
+            assert np.abs(q_dot / limit).max() == pytest.approx(JOINT_SPEED_SHARE, rel=5e-3)   # δ: 0.2 %

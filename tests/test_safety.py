@@ -274,3 +274,65 @@ def test_cli_fits_a_variance_and_refuses_a_plain_skill(tmp_path):
                           "--out", str(tmp_path / "x.skill")], capture_output=True, text=True)
     assert bad.returncode == 1 and "not a latent skill" in bad.stderr
     assert not (tmp_path / "x.skill").exists()
+
+
+def test_the_obstacle_rate_is_the_derivative_of_S_O_along_the_obstacles_motion(field, skill):
+    """Ṡ_o = ∂S_O/∂o · ȯ: torch's JVP, the numpy closed form and a central difference agree."""
+    from ncds_drake.query.latent import LatentQuery
+    from ncds_drake.query.safety import SafetyQuery
+    z = _z(_demo_codes(skill, 40)).double()
+    centres, o_dot, h = field.centres(), np.array([[0.03, -0.05, 0.02]])[:, :field.position_dim], 1e-6
+    with torch.no_grad():
+        rate = field.obstacle_rate(z, centres, o_dot).numpy()
+        ahead = field.guards(z, centres + h * o_dot)[:, 1].double().numpy()
+        behind = field.guards(z, centres - h * o_dot)[:, 1].double().numpy()
+    near = np.abs(rate) > 1e-6
+    assert near.sum() >= 5                                  # the points see the obstacle
+    np.testing.assert_allclose(rate[near], ((ahead - behind) / (2 * h))[near], rtol=2e-3)
+    fast = SafetyQuery(field, LatentQuery(skill))
+    _, _, numpy_rate = fast.guards_and_rate(z.numpy(), centres, o_dot)
+    np.testing.assert_allclose(numpy_rate, rate, rtol=1e-4, atol=1e-9 * np.abs(rate).max())   # float32 decoder
+
+
+def test_a_moving_obstacle_is_outpaced_on_its_boundary(field):
+    """On S_O = ρ, with the obstacle moving at ȯ, the modulated latent velocity leaves
+    dS_O/dt = ∇S_O·f̂ + Ṡ_o ≥ 0 for velocities into it, at rest or moving; treated as at
+    rest (no velocities), the same obstacle coming closer is entered (dS_O/dt < 0)."""
+    ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    zb = _z(_on_boundary(field, np.stack([np.cos(ang), np.sin(ang)], axis=1))).double()
+    with torch.no_grad():
+        _, grad = field.distance_and_gradient(zb)
+    g = grad[:, 1]
+    n = g / g.norm(dim=-1, keepdim=True)
+    centres = field.centres()
+    with torch.no_grad():
+        towards = -(field.decode(zb)[:, :field.position_dim].numpy() - centres).mean(0)
+    o_dot = 0.2 * towards / np.linalg.norm(towards)              # the obstacle pursues these points
+    with torch.no_grad():
+        rate = field.obstacle_rate(zb, centres, o_dot[None])
+    assert bool((rate < 0).sum() >= 3)                           # coming closer to those ahead of it
+    for f in (torch.zeros_like(n), -n, -n + 0.5 * torch.stack([-n[:, 1], n[:, 0]], 1)):
+        with torch.no_grad():
+            f_moving, _ = field.modulate(zb, f.double(), centres, o_dot[None])
+            f_static, _ = field.modulate(zb, f.double(), centres)
+        assert bool(((g * f_moving).sum(-1) + rate >= -1e-6 * rate.abs().max()).all())
+        assert bool(((g * f_static).sum(-1) + rate < 0).any())
+
+
+def test_the_numpy_query_with_moving_obstacles_equals_the_eager_one(pose_modulated):
+    """fast_query(x, o, ȯ) against ModulatedSkill.query in float64, on and off the demos;
+    zero velocities are the obstacles at rest."""
+    skill = pose_modulated
+    x = np.concatenate([p[::15] for p in skill.dataset.positions])[:40]
+    x = x + np.random.default_rng(2).normal(0, 0.01, x.shape)
+    centres = skill.field.centres()
+    o_dot = np.array([[0.1, -0.15, 0.05]])
+    v, u, S = skill.fast_query(x, centres, o_dot)
+    with torch.no_grad():
+        ref = skill.to(torch.float64).query(torch.from_numpy(x), centres, o_dot)
+    scale = np.abs(ref[0].numpy()).max()
+    np.testing.assert_allclose(v, ref[0].numpy(), rtol=0, atol=1e-9 * scale)
+    assert not np.allclose(v, skill.fast_query(x, centres)[0])             # the motion is felt
+    np.testing.assert_array_equal(skill.fast_query(x, centres, np.zeros((1, 3)))[0], skill.fast_query(x, centres)[0])
+    with pytest.raises(NCDSError, match="obstacle velocities must be 1 finite"):
+        skill.fast_query(x, centres, [np.nan, 0.0, 0.0])

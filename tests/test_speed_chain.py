@@ -21,7 +21,7 @@ from ncds_drake.systems.controller import CartesianImpedanceController, Impedanc
 from ncds_drake.systems.pose import R_HOME, PoseCommand, PoseMap, PoseState, left_jacobian_times
 from ncds_drake.systems.stations.chain import DRAWING_GAINS, POSE_GAINS
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, add_panda, add_table
-from ncds_drake.systems.torque_command import selected_rows
+from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE, selected_rows
 
 GAINS = {"default": ImpedanceGains(), "drawing": DRAWING_GAINS, "pose": POSE_GAINS}
 
@@ -77,8 +77,18 @@ def torque(controller, x, X_WE_des, V_WE_des):
     controller.GetInputPort("plant_state").FixValue(context, x)
     controller.GetInputPort("desired_pose").FixValue(context, X_WE_des)
     controller.GetInputPort("desired_velocity").FixValue(context, V_WE_des)
-    return controller._tau(context, x, V_WE_des), controller.GetOutputPort("torque").Eval(context), \
+    return controller._tau(context, x, V_WE_des)[0], controller.GetOutputPort("torque").Eval(context), \
         controller.GetOutputPort("saturated").Eval(context)[0]
+
+
+def joint_scaled(controller, plant, x, V_WE_des):
+    """The twist the controller follows: scaled down where the joints would need more than
+    JOINT_SPEED_SHARE of their velocity limits (tests/test_fault.py checks that scaling)."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(context, x)
+    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, plant.GetFrameByName("panda_tcp"),
+                                          np.zeros(3), plant.world_frame(), plant.world_frame())[:, :7]
+    return V_WE_des / max(1.0, controller.joint_speed_ratio(J, V_WE_des) / JOINT_SPEED_SHARE)
 
 
 def random_targets(rng):
@@ -97,7 +107,7 @@ def test_controller_equals_the_reference_law_on_random_states(plant, name):
         x = np.concatenate([rng.uniform(lo, hi), rng.normal(0, 1, 9)])
         X_des, V_des = random_targets(rng)
         tau, u, saturated = torque(controller, x, X_des, V_des)
-        expected = reference_tau(plant, x, X_des, V_des, gains)
+        expected = reference_tau(plant, x, X_des, joint_scaled(controller, plant, x, V_des), gains)
         assert np.max(np.abs(tau - expected)) <= 1e-10 * max(1.0, np.max(np.abs(expected)))
         clipped = np.clip(expected, -limits, limits)
         np.testing.assert_allclose(u, clipped, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(expected))))
@@ -113,7 +123,8 @@ def test_controller_equals_the_reference_law_where_the_scenarios_run(plant, name
         x = np.concatenate([HOME_Q + np.r_[rng.uniform(-0.4, 0.4, 7), 0.0, 0.0], np.r_[rng.normal(0, 0.2, 7), 0, 0]])
         X_des, V_des = random_targets(rng)
         tau, _, _ = torque(controller, x, X_des, V_des)
-        np.testing.assert_allclose(tau, reference_tau(plant, x, X_des, V_des, gains), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tau, reference_tau(plant, x, X_des, joint_scaled(controller, plant, x, V_des), gains),
+                                   rtol=0, atol=1e-10)
 
 
 def test_at_a_singularity_the_floored_route_gives_the_reference(plant, monkeypatch):
@@ -128,7 +139,7 @@ def test_at_a_singularity_the_floored_route_gives_the_reference(plant, monkeypat
     X_des, V_des = random_targets(np.random.default_rng(1))
     tau, _, _ = torque(controller, x, X_des, V_des)
     assert calls                          # the floor was reached
-    expected = reference_tau(plant, x, X_des, V_des, ImpedanceGains())
+    expected = reference_tau(plant, x, X_des, joint_scaled(controller, plant, x, V_des), ImpedanceGains())
     assert np.max(np.abs(tau - expected)) <= 1e-10 * max(1.0, np.max(np.abs(expected)))
     calls.clear()
     torque(controller, np.concatenate([HOME_Q, np.zeros(9)]), X_des, V_des)

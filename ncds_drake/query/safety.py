@@ -108,6 +108,11 @@ class SafetyQuery:
     def guards(self, z: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """([S_D, S_O] (B, 2), their gradients (B, 2, d)) at latent points z (B, d), as
         ``SafetyField.distance_and_gradient``; ``centres`` (K, P)."""
+        return self.guards_and_rate(z, centres)[:2]
+
+    def guards_and_rate(self, z: np.ndarray, centres: np.ndarray, velocities: np.ndarray | None = None):
+        """``guards`` and, for obstacle velocities ȯ (K, P), Ṡ_o (B,) = Σ_k ∂S_O/∂o_k · ȯ_k
+        (``SafetyField.obstacle_rate``; ∂c_k/∂o_k = (c_k − 1)(x_P − o_k)/r_k²), else None."""
         d = self.d
         x, J = self.decode(z)
         sigma, g, dg = self.variance(z)
@@ -126,21 +131,27 @@ class SafetyQuery:
             c = 1.0 + bump
             dc = -(bump / self.radii ** 2)[..., None] * np.einsum("bkp,bpi->bki", rel, dp)
             shares.append(c ** (0.5 * d) - 1.0)
-            d_shares.append((0.5 * d * c ** (0.5 * d - 1.0))[..., None] * dc)
+            slope = 0.5 * d * c ** (0.5 * d - 1.0)
+            d_shares.append(slope[..., None] * dc)
+            if velocities is not None:
+                share_rate = slope * bump / self.radii ** 2 * np.einsum("bkp,kp->bk", rel, velocities)
         share, d_share = np.concatenate(shares, -1), np.concatenate(d_shares, 1)
         safe = share > self.alphas / self.far
         fields = np.where(safe, self.alphas / np.where(safe, share, 1.0), self.far)
-        d_fields = np.where(safe[..., None], -(fields / np.where(safe, share, 1.0))[..., None] * d_share, 0.0)
+        scale = np.where(safe, -fields / np.where(safe, share, 1.0), 0.0)           # ∂S/∂share
+        d_fields = scale[..., None] * d_share
         if len(self.radii) == 0:
             return (np.concatenate([fields, np.full_like(fields, self.far)], -1),
-                    np.concatenate([d_fields, np.zeros_like(d_fields)], 1))
+                    np.concatenate([d_fields, np.zeros_like(d_fields)], 1), None if velocities is None
+                    else np.zeros(len(z)))
         tau = self.config.smoothing
         low = (-fields[:, 1:] / tau).max(-1, keepdims=True)
         e = np.exp(-fields[:, 1:] / tau - low)
         S_O = -tau * (np.log(e.sum(-1)) + low[:, 0])
         w = e / e.sum(-1, keepdims=True)
         dS_O = np.einsum("bk,bki->bi", w, d_fields[:, 1:])
-        return np.stack([fields[:, 0], S_O], -1), np.stack([d_fields[:, 0], dS_O], 1)
+        rate = None if velocities is None else (w * scale[:, 1:] * share_rate).sum(-1)
+        return np.stack([fields[:, 0], S_O], -1), np.stack([d_fields[:, 0], dS_O], 1), rate
 
     def xi(self, S: np.ndarray, start: float, end: float) -> np.ndarray:
         """Ξ (``safety.field.xi``)."""
@@ -160,16 +171,28 @@ class SafetyQuery:
         lam_t = self.xi(S, 2.0, 1.0)
         return lam_t[:, None] * v + ((lam_n - lam_t) * along)[:, None] * n
 
-    def modulate(self, z: np.ndarray, f: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(f̂ = G_O G_D f (B, d), [S_D, S_O] (B, 2))."""
-        S, grad = self.guards(z, centres)
+    def modulate(self, z: np.ndarray, f: np.ndarray, centres: np.ndarray,
+                 velocities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f̂_rel = G_O (G_D f − w) (B, d), w (B, d), [S_D, S_O] (B, 2)); w = 0 without obstacle
+        velocities (K, P), else w = −a Ṡ_o ∇S_O/‖∇S_O‖² (``SafetyField.modulate_relative``)."""
+        S, grad, rate = self.guards_and_rate(z, centres, velocities)
         v = self.guard(S[:, 0], grad[:, 0], f)
-        return self.guard(S[:, 1], grad[:, 1], v), S
+        if rate is None:
+            return self.guard(S[:, 1], grad[:, 1], v), np.zeros_like(v), S
+        g = grad[:, 1]
+        sq = (g * g).sum(-1, keepdims=True)
+        rate = rate * self.xi(S[:, 1], 1.0, 0.0)                         # the guard's activity a
+        w = np.where(sq > 0, -rate[:, None] * g / np.where(sq > 0, sq, 1.0), 0.0)
+        return self.guard(S[:, 1], g, v - w), w, S
 
-    def __call__(self, x: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)) at states x (B, D), obstacle centres (K, P)."""
+    def __call__(self, x: np.ndarray, centres: np.ndarray,
+                 velocities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)) at states x (B, D), obstacle centres (K, P)
+        and, for moving obstacles, their velocities (K, P) (``ModulatedSkill.query``)."""
         q = self.latent
         u, saved = q.chart_inverse(x)
         z = np.ascontiguousarray(u[:, :self.d])
-        f_hat, S = self.modulate(z, q.latent(z), centres)
-        return q.push_forward(saved, q.chart_velocity(u, f_hat)), u, S
+        f_rel, w, S = self.modulate(z, q.latent(z), centres, velocities)
+        u_dot = q.chart_velocity(u, f_rel)
+        u_dot[:, :self.d] += w
+        return q.push_forward(saved, u_dot), u, S

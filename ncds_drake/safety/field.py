@@ -148,14 +148,7 @@ class SafetyField:
         """Obstacle centres as a finite (K, P) array, (K·P,) accepted; refused when one covers the
         skill's target (it would be unreachable)."""
         K, P = len(self.obstacles), self.position_dim
-        try:
-            c = np.asarray(centres, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise NCDSError(f"obstacle centres must be numbers, shape ({K}, {P}) or ({K * P},)") from None
-        if c.size != K * P or not np.all(np.isfinite(c)):
-            raise NCDSError(f"obstacle centres must be {K} finite centre(s) of {P} entries, shape ({K}, {P}) or "
-                            f"({K * P},); got shape {np.shape(centres)}")
-        c = c.reshape(K, P)
+        c = self.per_obstacle(centres, "centres", "centre(s)")
         target = self.skill.target[self.position_start:self.position_start + P]
         for i, o in enumerate(self.obstacles):
             if np.linalg.norm(target - c[i]) <= o.radius:
@@ -289,20 +282,71 @@ class SafetyField:
         nn_t = n[:, :, None] * n[:, None, :]
         return lam_n[:, None, None] * nn_t + lam_t[:, None, None] * (eye - nn_t), n
 
-    def modulate(self, z: torch.Tensor, f: torch.Tensor, centres=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def obstacle_rate(self, z: torch.Tensor, centres, velocities) -> torch.Tensor:
+        """∂S_O/∂t (B,) from the obstacles' motion alone, Σ_k ∂S_O/∂o_k · ȯ_k: one forward-mode
+        JVP of S_O in the centres (K, P) along their velocities ``velocities`` (K, P)."""
+        c, radii, weights, alphas = self.parameters(centres)
+        o_dot = torch.from_numpy(self.check_velocities(velocities))
+        z = z.to(self.skill.dtype).contiguous()
+        _, rate = torch.func.jvp(lambda cc: self.guards_of(z, cc, radii, weights, alphas)[:, 1], (c,), (o_dot,))
+        return rate
+
+    def check_velocities(self, velocities) -> np.ndarray:
+        """Obstacle velocities as a finite (K, P) float64 array, (K·P,) accepted."""
+        return self.per_obstacle(velocities, "velocities", "velocity(ies)").copy()
+
+    def per_obstacle(self, values, what: str, each: str) -> np.ndarray:
+        """``values`` as a finite (K, P) float64 array ((K·P,) accepted), or an NCDSError naming
+        ``what`` (the obstacles' centres or velocities)."""
+        K, P = len(self.obstacles), self.position_dim
+        try:
+            v = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise NCDSError(f"obstacle {what} must be numbers, shape ({K}, {P}) or ({K * P},)") from None
+        if v.size != K * P or not np.all(np.isfinite(v)):
+            raise NCDSError(f"obstacle {what} must be {K} finite {each} of {P} entries, shape ({K}, {P}) or "
+                            f"({K * P},); got shape {np.shape(values)}")
+        return v.reshape(K, P)
+
+    def modulate(self, z: torch.Tensor, f: torch.Tensor, centres=None,
+                 velocities=None) -> tuple[torch.Tensor, torch.Tensor]:
         """(f̂ (B, d), [S_D, S_O] (B, 2)) with f̂ = G_O (G_D f + β g) (eq. modulation_riemannian).
 
         G_D keeps the flow inside the data region (a start outside may move in, never further
         out); G_O, applied last, keeps every obstacle impenetrable wherever the state is,
         also inside the data guard's band. g = ‖v‖ t, t ⊥ n_O (``tangent``), β from the
-        obstacles' stall ‖G_O v‖/‖v‖ (module docstring)."""
-        S, grad = self.distance_and_gradient(z, centres)
-        return self.modulation(z, f, S.to(f.dtype), grad.to(f.dtype)), S
+        obstacles' stall ‖G_O v‖/‖v‖ (module docstring). Moving obstacles (``velocities``):
+        f̂ = G_O (G_D f − w) + w (``modulate_relative``)."""
+        f_rel, w, S = self.modulate_relative(z, f, centres, velocities)
+        return f_rel + w, S
 
-    def modulation(self, z: torch.Tensor, f: torch.Tensor, S: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
-        """f̂ (B, d) from the guards S (B, 2) and their gradients (B, 2, d) at z (``modulate``)."""
+    def modulate_relative(self, z: torch.Tensor, f: torch.Tensor, centres=None, velocities=None):
+        """(f̂_rel (B, d), w (B, d), S (B, 2)) for obstacles moving at ``velocities`` (K, P), ȯ_k
+        (``None``: at rest, w = 0): G_O acts on the velocity relative to
+        w = −a Ṡ_o ∇S_O/‖∇S_O‖², the latent velocity that keeps pace with them (Ṡ_o =
+        ``obstacle_rate``), f̂_rel = G_O (G_D f − w). a = 1 − Ξ(S_O; 0, 1) is the guard's
+        activity: 1 at ρ, 0 from ν on, so the motion is felt only in the modulation band. On
+        the boundary then dS_O/dt = ∇S_O·(f̂_rel + w) + Ṡ_o ≥ 0 (the relative-velocity
+        modulation of Khansari-Zadeh & Billard 2012, in the latent space)."""
+        S, grad = self.distance_and_gradient(z, centres)
+        S, grad = S.to(f.dtype), grad.to(f.dtype)
+        if velocities is None:
+            w = torch.zeros_like(f)
+        else:
+            rate = self.obstacle_rate(z, centres, velocities).to(f.dtype) * xi(S[:, 1], self.config, 1.0, 0.0)
+            sq = (grad[:, 1] ** 2).sum(-1, keepdim=True)
+            w = torch.where(sq > 0, -rate[:, None] * grad[:, 1] / torch.where(sq > 0, sq, torch.ones_like(sq)),
+                            torch.zeros_like(f))
+        return self.modulation(z, f, S, grad, w), w, S
+
+    def modulation(self, z: torch.Tensor, f: torch.Tensor, S: torch.Tensor, grad: torch.Tensor,
+                   w: torch.Tensor | None = None) -> torch.Tensor:
+        """G_O (G_D f − w) + β G_O g (B, d) from the guards S (B, 2) and their gradients
+        (B, 2, d) at z and the obstacles' pace w (B, d) or None (``modulate_relative``)."""
         G_D, _ = self.guard_factor(S[:, 0], grad[:, 0], f)
         v = torch.einsum("bij,bj->bi", G_D, f)
+        if w is not None:
+            v = v - w
         G_O, n_O = self.guard_factor(S[:, 1], grad[:, 1], v)
         out = torch.einsum("bij,bj->bi", G_O, v)
         if self.config.tangential and self.obstacles:

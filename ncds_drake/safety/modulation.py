@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ncds_drake.errors import NCDSError
+from ncds_drake.safety.convergence import turned_towards, turning_weight
 from ncds_drake.validate import as_states, positive
 
 # Γ ∈ [1 − GAMMA_TOLERANCE, 1) counts as on the boundary, so rounding of a boundary point
@@ -415,7 +416,7 @@ def obstacles_velocity(weights: np.ndarray, velocities) -> np.ndarray:
     return np.einsum("kb,kd->bd", w, velocities)
 
 
-def _modulation(obstacles, x, velocity, reactivity, velocities=None):
+def _modulation(obstacles, x, velocity, reactivity, velocities=None, target=None):
     obstacles = as_obstacles(obstacles)
     arr, single = _states(obstacles, x, "state")
     B, D = arr.shape
@@ -439,6 +440,8 @@ def _modulation(obstacles, x, velocity, reactivity, velocities=None):
     # outward; only the obstacle itself is refused.
     _require_free(obstacles, arr, gammas, "state", single, [o.core_gamma for o in obstacles])
     weights = obstacle_weights(np.maximum(gammas, 1.0))
+    if target is not None:       # near the obstacles, f's direction turned towards the target
+        v = turned_towards(arr, v, target, turning_weight(gammas, reactivity))
     moving = velocities is not None and np.any(velocities != 0)
     if moving:                   # modulate the velocity relative to the obstacles
         v_o = obstacles_velocity(weights, velocities)
@@ -467,14 +470,18 @@ def modulation_matrix(obstacles, x, velocity, reactivity: float = 1.0) -> np.nda
     return G[0] if single else G
 
 
-def modulate(obstacles, x, velocity, reactivity: float = 1.0, velocities=None) -> np.ndarray:
+def modulate(obstacles, x, velocity, reactivity: float = 1.0, velocities=None, target=None) -> np.ndarray:
     """The modulated velocity x̂̇ = G(x) f(x) (paper eq. modulation): (B, D), or (D,).
 
     ``velocities`` (K, D), the obstacles' own velocities, makes them moving obstacles:
     x̂̇ = G(x)(f(x) − ẋ_o) + ẋ_o, with ẋ_o their weighted velocity (``obstacles_velocity``) and
     G's tail test made on f − ẋ_o (Khansari-Zadeh & Billard 2012). On obstacle k's boundary
-    the velocity relative to it has no inward normal part, so it still cannot be entered."""
-    _, v, single = _modulation(obstacles, x, velocity, reactivity, velocities)
+    the velocity relative to it has no inward normal part, so it still cannot be entered.
+
+    ``target`` (D,), the field's attractor x*, first turns f's direction towards x* near the
+    obstacles (``safety.convergence``), so the modulated field has no stable point on a
+    boundary where f's tangential part changes sign (None: f as it is)."""
+    _, v, single = _modulation(obstacles, x, velocity, reactivity, velocities, target)
     return v[0] if single else v
 
 

@@ -3,12 +3,15 @@
 It wraps a :class:`~ncds_drake.skills.latent.LatentSkill` and a
 :class:`~ncds_drake.safety.field.SafetyField`: in the chart u = [z, z_e],
 
-    ż = s(‖z_e‖) f̂(z; o),   f̂ = G_O (G_D f + β g)   (eq. modulation_riemannian),
-    ż_e = −k z_e,           ẋ = J_Φ(u) u̇,
+    ż = s(‖z_e‖) f̂(z; o) + w,   f̂ = G_O (G_D f − w + β g)   (eq. modulation_riemannian),
+    ż_e = −k z_e,               ẋ = J_Φ(u) u̇,
 
 so the decoded motion stays on the demonstrations' region and out of the obstacles. Its
 condition is the obstacle centres o (K, P) in the skill's position coordinates (``None``:
 the field's own), so moving an obstacle is a new condition, never a change of the skill.
+Obstacles that move at known velocities ȯ give w, the latent velocity that keeps pace with
+them (``SafetyField.modulate_relative``; w = 0 at rest); w is not gated by s, so a hand off
+the manifold, where s holds the latent field back, still keeps pace.
 
 Queries (``velocity``, ``fast_query``, the Drake system) run in float64 numpy
 (``query.safety``: S and ∇S with their JVPs in closed form), checked against the eager
@@ -20,6 +23,7 @@ tangential term or a guide answers them eagerly.
 import numpy as np
 import torch
 
+from ncds_drake.errors import NCDSError
 from ncds_drake.query.latent import LatentQuery
 from ncds_drake.query.safety import SafetyQuery
 from ncds_drake.safety.field import SafetyField
@@ -90,12 +94,20 @@ class ModulatedSkill(SkillBase, kind="modulated"):
         self.compile_error = self.compiled.info["parity"]
         return self
 
-    def fast_query(self, x: np.ndarray, centres=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)), float64, for states x (B, D) float64 and the
-        obstacle centres (K, P) or (K·P,) (``None``: the field's own): what ``velocity`` and the
-        Drake system answer with; eager for a field the fast paths lack (module docstring)."""
+    def fast_query(self, x: np.ndarray, centres=None, velocities=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)), float64, for states x (B, D) float64, the
+        obstacle centres (K, P) or (K·P,) (``None``: the field's own) and their velocities
+        (same shape; ``None``: at rest; ``SafetyField.modulate``): what ``velocity`` and the
+        Drake system answer with; eager for a field the fast paths lack (module docstring).
+        The compiled query has no velocity input: moving obstacles with velocities are refused there."""
         c = self.field.centres() if centres is None else self.field.check_centres(centres)
+        o_dot = None if velocities is None else self.field.check_velocities(velocities)
+        if o_dot is not None and not np.any(o_dot):
+            o_dot = None
         if self.compiled is not None:
+            if o_dot is not None:
+                raise NCDSError("the compiled modulated query takes no obstacle velocities: run it with compile "
+                                "false (the numpy query) for moving obstacles")
             x = np.asarray(x, dtype=np.float64)
             out = self.compiled(np.ascontiguousarray(np.concatenate([x, np.broadcast_to(c.reshape(1, -1),
                                                                                       (len(x), c.size))], -1)))
@@ -105,8 +117,8 @@ class ModulatedSkill(SkillBase, kind="modulated"):
             self.fast = self.checked_fast_query()
         if self.fast is False:
             with torch.no_grad():
-                return tuple(t.double().numpy() for t in self.query(torch.from_numpy(x).to(self.dtype), c))
-        return self.fast(x, c)
+                return tuple(t.double().numpy() for t in self.query(torch.from_numpy(x).to(self.dtype), c, o_dot))
+        return self.fast(x, c, o_dot)
 
     def checked_fast_query(self):
         """The numpy query (False where the field has parts it lacks), checked against the eager
@@ -133,13 +145,16 @@ class ModulatedSkill(SkillBase, kind="modulated"):
         centres = None if condition is None else self.field.check_centres(condition)
         return lambda z: self.field.modulate(z, self.skill.latent_field(z), centres)[0]
 
-    def query(self, x: torch.Tensor, condition=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)) at ambient states x (B, D)."""
+    def query(self, x: torch.Tensor, condition=None, velocities=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(ẋ (B, D), u (B, D), [S_D, S_O] (B, 2)) at ambient states x (B, D), the obstacles at
+        ``condition`` moving at ``velocities`` (``None``: at rest)."""
         sk = self.skill
         u = sk.chart_coordinates(x)
         z = u[:, :sk.latent_dim].contiguous()
-        f_hat, S = self.field.modulate(z, sk.latent_field(z), condition)
-        return sk.push_forward(u, sk.chart_velocity(u, f_hat)), u, S
+        f_rel, w, S = self.field.modulate_relative(z, sk.latent_field(z), condition, velocities)
+        u_dot = sk.chart_velocity(u, f_rel)
+        u_dot = torch.cat([u_dot[:, :sk.latent_dim] + w.to(u_dot.dtype), u_dot[:, sk.latent_dim:]], -1)
+        return sk.push_forward(u, u_dot), u, S
 
     def field_at(self, condition, batch: int) -> Field:
         centres = None if condition is None else self.field.check_centres(condition)

@@ -8,8 +8,9 @@
 - pose: ``PoseState`` → skill → ``PoseCommand`` → ``CartesianImpedanceController`` (all
   stiffness 0, a stiff velocity-tracking damping). With a safety region the skill is the
   latent skill modulated by its ``SafetyField`` and reads the station's ``obstacles`` (world
-  centres − c_W); with a camera it reads the ``camera_image`` (and a drop skill follows once
-  the grasp is reached, through ``PhaseSwitch``);
+  centres − c_W) and, where the station exports them, their ``obstacle_velocities`` (the
+  modulation then bends the velocity relative to their motion); with a camera it reads the
+  ``camera_image`` (and a drop skill follows once the grasp is reached, through ``PhaseSwitch``);
 - joint: ``JointState`` → skill → ``JointVelocityController`` (inverse dynamics).
 
 The skill is always evaluated at the *measured* state, so a push is answered by the field.
@@ -112,6 +113,8 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
                                                                 np.zeros((n, 0)), np.eye(n), -offset))
         builder.Connect(st.GetOutputPort("obstacles"), to_skill.get_input_port())
         builder.Connect(to_skill.get_output_port(), fieldsys.GetInputPort("obstacles"))
+        if st.HasOutputPort("obstacle_velocities"):     # moving obstacles (the same in skill coordinates)
+            builder.Connect(st.GetOutputPort("obstacle_velocities"), fieldsys.GetInputPort("obstacle_velocities"))
     if sc.vision is not None:
         builder.Connect(st.GetOutputPort("camera_image"), fieldsys.GetInputPort("condition"))
         if drop is not None:
@@ -130,7 +133,8 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
         cylinders = [Cylinder(center=tm.to_skill(np.r_[xy, 0.0]), radius=r / tm.scale, margin=m / tm.scale)
                      for xy, r, _h, m in station.cylinders]
         check_free(cylinders, np.stack([station.x_start, skill.target]), "start and target")
-        mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity, on_fault=mode))
+        mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity, on_fault=mode,
+                                                 target=skill.target if sp.towards_target else None))
         builder.Connect(state, mod.GetInputPort("state"))
         builder.Connect(velocity, mod.GetInputPort("velocity"))
         velocity = mod.GetOutputPort("velocity")

@@ -76,7 +76,9 @@ class Planar:
 
     ``fit``: true fits the demos' box to ``width``; false takes the skill's xy as metres
     about ``centre`` (where ``ncds-drake record`` recorded them); left out, a skill in
-    units "m" is placed as recorded and any other is fitted.
+    units "m" is placed as recorded and any other is fitted. ``towards_target`` (default
+    true) turns the field's direction towards its target near the ``obstacles`` before the
+    modulation (``ncds_drake.safety.convergence``); false modulates the field as it is.
     """
 
     width: float = 0.15               # m
@@ -85,6 +87,7 @@ class Planar:
     height: float = 0.03              # m
     obstacles: list[Cylinder] = field(default_factory=list)
     reactivity: float = 1.0           # the modulation's ρ
+    towards_target: bool = True       # near the cylinders, turn the field towards its target first
     fit: bool | None = None
 
 
