@@ -147,7 +147,7 @@ class SafetyField:
     def check_centres(self, centres) -> np.ndarray:
         """Obstacle centres as a finite (K, P) array, (K·P,) accepted; refused when one covers the
         skill's target (it would be unreachable)."""
-        K, P = len(self.obstacles), self.position_dim
+        P = self.position_dim
         c = self.per_obstacle(centres, "centres", "centre(s)")
         target = self.skill.target[self.position_start:self.position_start + P]
         for i, o in enumerate(self.obstacles):
