@@ -353,8 +353,9 @@ def print_run(r: dict) -> None:
     print(f"{r['scenario']}: {r['duration']:.1f} s simulated in {r['wall_seconds']:.1f} s "
           f"(real-time factor {r['real_time_factor']:.2f}; the {r['kind']} skill at {r['field_rate_hz']:g} Hz{threads})")
     if r.get("velocity_limited_fraction"):
-        print(f"  the skill asked for more than the arm's velocity limits in {100 * r['velocity_limited_fraction']:.1f}% "
-              "of the samples: the controller scaled the command down to them there")
+        print(f"  the skill asked for more than the arm can follow in {100 * r['velocity_limited_fraction']:.1f}% "
+              "of the samples (Franka's Cartesian limits, or 80 % of a joint's velocity limit): the controller "
+              "scaled the command down to them there")
     if r.get("faults"):
         print("  SAFE STOP (a bad input; zero velocity, damping-only torques): "
               + ", ".join(f"{name} at {t:.3f} s" for name, t in r["faults"].items()))

@@ -2,9 +2,9 @@
 
 Common to all: scenario, skill, duration, wall seconds, real-time factor, the TCP path
 (p_WE every 10 ms), for latent skills the distance to the decoder's manifold, the share of
-samples in which the controller scaled the command down to the arm's limits
-(``velocity_limited_fraction``), and with ``on_fault: stop`` the systems that sent the safe
-stop, with when (``faults``). Then
+samples in which the controller scaled the command down to the arm's limits (Franka's
+Cartesian ones, 80 % of the joints': ``JOINT_SPEED_SHARE``; ``velocity_limited_fraction``),
+and with ``on_fault: stop`` the systems that sent the safe stop, with when (``faults``). Then
 
 - planar: final in-plane and height error to the mapped target [mm], the paper's "DTWD" of
   the path against the mapped start demonstration [mm], cylinder clearance [m];
