@@ -6,7 +6,8 @@ curve reported as measured).
 Every run draws, from a seed derived from (scenario, run index):
 - a start inside or outside the demonstrations' region (planar: uniform in the demos' box
   grown 1.4×; pose and joints: half on a demo's first half, half off a demo's start by up to
-  ± 4 cm, ± 0.15 rad (pose) or ± 0.15 rad per joint);
+  ± 4 cm, ± 0.15 rad (pose) or ± 0.15 rad per joint), drawn again while the arm there would
+  penetrate the table (19 of the first 99 joint-space draws did);
 - a push on the hand: 0–60 N, 0.1–0.5 s, starting at 0.1–0.6 s, horizontal (planar) or in any
   direction, applied by fixing the plant's spatial-force input between simulation segments;
 - where the scenario has an obstacle: its placement near the path and a pursuit of the hand
@@ -290,7 +291,7 @@ def spatial_force(plant, force) -> list:
 
 def prepare(name: str, run: dict):
     """The run's Diagram, start state and, where obstacles move, their start (resampling the
-    start until it is clear of them, and reachable by inverse kinematics)."""
+    start until it is clear of them, reachable by inverse kinematics and out of contact)."""
     built = build(name, run["halved"], run["on_fault"])
     if name == "push_recovery":          # the push curve: pushed away from rest at the target
         x = np.array(built.skill.target, dtype=float)
@@ -308,11 +309,24 @@ def prepare(name: str, run: dict):
             if np.any(gaps < 0.01):
                 continue
         try:
-            run["q0"] = start_q(built, x)
+            q0 = start_q(built, x)
         except Exception:  # noqa: BLE001 - a start out of reach is drawn again
             continue
+        if in_contact(built, q0):
+            continue
+        run["q0"] = q0
         return built, x, obstacles
-    raise RuntimeError(f"{name} run {run['index']}: no clear, reachable start in 50 draws")
+    raise RuntimeError(f"{name} run {run['index']}: no clear, reachable, contact-free start in 50 draws")
+
+
+def in_contact(built: Built, q) -> bool:
+    """Whether the arm at q penetrates something (the table, the floor): no real arm starts
+    there, and the contact solver would throw it out at any speed (two such joint-space
+    starts, 18 and 46 mm into the table, passed the velocity limits before any command)."""
+    plant = built.station.plant
+    plant_context = plant.GetMyMutableContextFromRoot(built.simulator.get_mutable_context())
+    plant.SetPositions(plant_context, q)
+    return bool(plant.get_geometry_query_input_port().Eval(plant_context).ComputePointPairPenetration())
 
 
 def error_mm(built: Built, x) -> float:
@@ -393,18 +407,16 @@ def simulate_run(task) -> dict:
     return judge(built, context, run, x, stopped, time.perf_counter() - start_wall)
 
 
-def command_velocity_violations(run: dict, v: np.ndarray, dt: float, faults: dict) -> int:
-    """Plant steps with a joint beyond its velocity limit that the command answers for: not
-    while the push acts or within ``PUSH_AFTER`` s after it, and not after a safe stop. A safe
-    stop's excursions are the stop's own (τ_g − D_stop q̇ does not brake the arm: it coasts,
-    and with a halved actuator may sag); they are in the "any cause" count."""
+def command_velocity_violations(run: dict, v: np.ndarray, dt: float) -> int:
+    """Plant steps with a joint beyond its velocity limit that the command answers for: all
+    but those while the push acts or within ``PUSH_AFTER`` s after it (the safe stop brakes
+    the arm, so a stop's steps are the command's too)."""
     t = np.arange(len(v)) * dt
     push = run["push"]
     pushed = (t >= push["start"]) & (t <= push["start"] + push["duration"] + PUSH_AFTER) \
         if np.any(np.asarray(push["force"]) != 0) else np.zeros(len(t), dtype=bool)
-    stopped = t >= min(faults.values()) if faults else np.zeros(len(t), dtype=bool)
     beyond = np.any(np.abs(v) > VELOCITY_LIMIT, axis=1) if len(v) else np.zeros(0, dtype=bool)
-    return int(np.count_nonzero(beyond & ~pushed & ~stopped))
+    return int(np.count_nonzero(beyond & ~pushed))
 
 
 def judge(built: Built, context, run: dict, x, stopped, wall: float) -> dict:
@@ -431,7 +443,7 @@ def judge(built: Built, context, run: dict, x, stopped, wall: float) -> dict:
            "q_violations": int(np.count_nonzero((q < lower - Q_TOLERANCE) | (q > upper + Q_TOLERANCE))),
            "max_q_excess_rad": float(q_excess),
            "v_violations": int(np.count_nonzero(np.abs(v) > VELOCITY_LIMIT)),
-           "v_violations_command": command_velocity_violations(run, v, st.scenario.time_step, faults),
+           "v_violations_command": command_velocity_violations(run, v, st.scenario.time_step),
            "max_v_ratio": float((np.abs(v) / VELOCITY_LIMIT).max()) if len(v) else 0.0,
            "final_error_mm": final_error_mm(built, context), "x": np.asarray(x).tolist(), "wall_s": wall}
     if "magnitude" in run:
@@ -567,7 +579,7 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
                                                             "entries", "velocity_limit_runs")}
     targets = [["runs", total, "≥ 1000", verdict(total >= 1000)]]
     targets += [[k.replace("_", " "), v, "0", verdict(v == 0)] for k, v in bad.items() if k != "velocity_limit_runs"]
-    targets += [["velocity limit runs, any cause (pushes, a safe stop under a push)", bad["velocity_limit_runs"],
+    targets += [["velocity limit runs, any cause (a push and the 0.3 s after it included)", bad["velocity_limit_runs"],
                  "reported", ""]]
     curve_rows = [[f"{r['magnitude_n']:g}", r["runs"], r["returned"], f"{100 * r['returned'] / r['runs']:.0f} %",
                    ", ".join(f"{d} s: {ok}/{n}" for d, (ok, n) in r["by_duration"].items()),
@@ -598,10 +610,11 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
             + "; ".join(f"{n}: " + ", ".join(f"{k} ({c})" for k, c in r["stop_kinds"].items())
                         for n, r in s.items() if r["stop_kinds"])
             + ". One message per scenario is in the JSON (`stop_reasons`). A joint beyond its velocity limit counts "
-              f"\"by the command\" unless a push acts or acted less than {PUSH_AFTER:g} s before, or a safe stop "
-              "was on (the stop's damping does not brake the arm, so its excursions are counted under \"any "
-              "cause\" only); the controllers scale a desired velocity down to 80 % of the joints' limits "
-              "(`JOINT_SPEED_SHARE`)."
+              f"\"by the command\" unless a push acts or acted less than {PUSH_AFTER:g} s before (a safe stop's "
+              "steps count: the stop brakes the arm by inverse dynamics, `STOP_RATE`); the controllers scale a "
+              "desired velocity down to 80 % of the joints' limits (`JOINT_SPEED_SHARE`) and the joint "
+              "controller's accelerations down together to the effort limits. Starts are drawn out of contact "
+              "(`in_contact`: none inside the table)."
             + f"\n\n## Push curve (push_recovery)\n\nAt rest at the target, a push at t = {PUSH_START:g} s, "
               f"{PUSH_DIRECTIONS} horizontal directions × durations {', '.join(f'{d:g}' for d in PUSH_DURATIONS)} s, "
               f"noise on, full effort limits; returned = within 5 mm of the target at {PUSH_HORIZON:g} s.\n\n"

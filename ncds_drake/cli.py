@@ -357,7 +357,7 @@ def print_run(r: dict) -> None:
               "of the samples (Franka's Cartesian limits, or 80 % of a joint's velocity limit): the controller "
               "scaled the command down to them there")
     if r.get("faults"):
-        print("  SAFE STOP (a bad input; zero velocity, damping-only torques): "
+        print("  SAFE STOP (a bad input; zero velocity, the arm braked to rest): "
               + ", ".join(f"{name} at {t:.3f} s" for name, t in r["faults"].items()))
     if "final_error_mm" in r:
         print(f"  final error {r['final_error_mm']:.1f} mm from the mapped target; path vs mapped demo "
@@ -658,7 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vision scenarios: condition on the first image (the paper's) or on every frame")
     s.add_argument("--on-fault", choices=["raise", "stop"],
                    help="a NaN, inf or over-limit input: end the run with the error (raise), or send the safe stop "
-                        "(zero velocity, damping-only torques) and report when (stop); default: the scenario's "
+                        "(zero velocity, the arm braked to rest) and report when (stop); default: the scenario's "
                         "on_fault (stop with hardware: lcm, else raise)")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")

@@ -235,10 +235,12 @@ class CartesianImpedanceController(TorqueCommandSystem):
         realizes the desired twist (δ = ``JOINT_DAMPING``: bounded near a singularity)."""
         JJt = np.dot(J_WE, J_WE.T)
         JJt.flat[::7] += JOINT_DAMPING
-        q_dot = np.dot(J_WE.T, np.linalg.solve(JJt, V_WE_des))
-        return float((np.abs(q_dot) / self._joint_speed_limit).max())
+        _, y, info = lapack.dposv(JJt, V_WE_des)          # Cholesky: J Jᵀ + δI is positive definite
+        if info != 0:
+            raise RuntimeError(f"{type(self).__name__}: J Jᵀ + δI is not positive definite (LAPACK info {info})")
+        return float((np.abs(np.dot(J_WE.T, y)) / self._joint_speed_limit).max())
 
-    def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         X_WE_des = self._pose_port.Eval(context)
 
@@ -264,4 +266,4 @@ class CartesianImpedanceController(TorqueCommandSystem):
         tau[self._arm_v] = np.dot(J_WE.T, F) + tau0 + tau_g[self._arm_v]
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_nominal_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
-        return tau, ratio > 1.0
+        return tau, ratio > 1.0, False

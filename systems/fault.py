@@ -12,10 +12,14 @@ every input they read and act on ``on_fault``:
 * ``"raise"`` (the default): ``RuntimeError`` naming the system, the time, the port and the
   value, which ends a simulation there.
 * ``"stop"``: the system sends its safe value instead and its ``fault`` output reads 1.0.
-  A skill, a modulation or a phase switch sends a zero velocity; a controller sends
-  damping-only torques τ = τ_g(q) − D_stop q̇ (``STOP_DAMPING``, with gravity compensation,
-  which Franka's firmware adds by itself on a real arm), or zero torque when the plant
-  state itself is bad. The skill systems latch the fault in their discrete state until the
+  A skill, a modulation or a phase switch sends a zero velocity; a controller brakes the
+  arm to rest: τ = α M(q)(−K_stop q̇) + C(q, q̇) q̇ − τ_g(q) with the largest α ≤ 1 within
+  the effort limits (``STOP_RATE``), so the closed loop is pure joint damping,
+  q̈ = −α K_stop q̇, each joint slowing monotonically, whatever the others do (the torques
+  τ_g − D_stop q̇ that drake-franka-driver sends without a command, ``STOP_DAMPING``, let
+  a fast arm coast and a weak joint be driven past its limit by the others; the LCM
+  driver stand-in keeps them as the driver's own), or zero torque when the plant state
+  itself is bad. The skill systems latch the fault in their discrete state until the
   Context is reset; the others compute their outputs from their inputs and flag every
   evaluation with a bad input, while the latched skill upstream keeps the command at zero.
 
@@ -37,6 +41,10 @@ FAULT_FACTOR = 2.0      # a desired velocity beyond this many times the arm's li
 #: Joint damping of the safe stop [N·m·s/rad], the arm's 7 joints: the damping
 #: drake-franka-driver applies when it has no command.
 STOP_DAMPING = np.array([37.5, 50.0, 37.5, 25.0, 5.0, 3.75, 2.5])
+
+#: The controllers' safe stop brakes the arm at this rate [1/s], q̈ = −α K_stop q̇ (time
+#: constant 50 ms at α = 1; α ≤ 1 keeps the torques within the effort limits).
+STOP_RATE = 20.0
 
 log = logging.getLogger(__name__)
 

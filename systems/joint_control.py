@@ -12,8 +12,13 @@ joint-space skill's velocity field q̇_des = f(q)):
 * The two fingers are held at their nominal opening by a joint PD plus gravity
   compensation (as in ``CartesianImpedanceController``), which replaces their rows of the law.
 
-Torques are clipped to the actuators' effort limits. Clipping is never silent: the
-``saturated`` output is 1.0 on every evaluation where some actuator was clipped. NaN or
+Where the law needs more than an actuator's effort limit, the arm's accelerations are scaled
+down together, τ = α M K_v (q̇_des − q̇) + C q̇ − τ_g with the largest α ≤ 1 within the
+limits (``TorqueCommandSystem._within_effort``): the loop is q̈ = α K_v (q̇_des − q̇), so no
+joint is driven past its desired velocity by another joint's clipped torque (clipping one
+actuator alone breaks M's decoupling: a wrist joint reached 1.4× its velocity limit that
+way). This is never silent: the ``saturated`` output is 1.0 on every evaluation where α < 1
+or some actuator was clipped. NaN or
 inf on any input, or a desired velocity beyond twice the joints' velocity limits, raises
 ``RuntimeError`` naming the port, or with ``on_fault="stop"`` sends the safe stop and sets
 ``fault`` (``ncds_drake.systems.fault``); above the limits but within twice them, q̇_des is
@@ -119,7 +124,7 @@ class JointVelocityController(TorqueCommandSystem):
     def gains(self) -> JointVelocityGains:
         return self._gains
 
-    def _tau(self, context, x: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _tau(self, context, x: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
         plant, ctx, gains = self._plant, self._plant_context, self._gains
         plant.SetPositionsAndVelocities(ctx, x)
         q, v = x[:self._nq], x[self._nq:]
@@ -127,7 +132,9 @@ class JointVelocityController(TorqueCommandSystem):
         vdot_des = np.zeros(self._nv)
         vdot_des[self._arm_v] = self._K_v * (v_des - v[self._arm_v])
         tau_g = -plant.CalcGravityGeneralizedForces(ctx)
-        tau = np.dot(plant.CalcMassMatrix(ctx), vdot_des) + plant.CalcBiasTerm(ctx) + tau_g
+        h = plant.CalcBiasTerm(ctx) + tau_g
+        tau = np.dot(plant.CalcMassMatrix(ctx), vdot_des) + h
+        tau[self._arm_v], at_effort = self._within_effort(tau[self._arm_v] - h[self._arm_v], h[self._arm_v])
         tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_fingers,
                                                  gains.finger_stiffness, gains.finger_damping)
-        return tau, False
+        return tau, False, at_effort

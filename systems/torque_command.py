@@ -6,7 +6,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from ncds_drake.systems.fault import FAULT_FACTOR, STOP_DAMPING, checked_mode, fault_error, not_finite, port_problem
+from ncds_drake.systems.fault import FAULT_FACTOR, STOP_RATE, checked_mode, fault_error, not_finite, port_problem
 
 
 def index_of(indices) -> slice | np.ndarray:
@@ -32,16 +32,17 @@ JOINT_SPEED_SHARE = 0.8
 
 class TorqueCommandSystem(LeafSystem):
     """Base of the controllers: a subclass computes (τ (all generalized forces), whether it
-    scaled the desired velocity down further) in ``_tau(context, x, v_des)`` from the plant
-    state x and the desired velocity (already within ``velocity_limit``) and calls
-    ``_declare_command`` once its input ports exist. The clipped actuation goes to
-    ``torque``; ``saturated`` is 1.0 whenever some actuator was clipped; ``limited`` is 1.0
+    scaled the desired velocity down further, whether it scaled its law down to the effort
+    limits) in ``_tau(context, x, v_des)`` from the plant state x and the desired velocity
+    (already within ``velocity_limit``) and calls ``_declare_command`` once its input ports
+    exist. The clipped actuation goes to ``torque``; ``saturated`` is 1.0 whenever some
+    actuator was clipped or the law was scaled down to its effort limit; ``limited`` is 1.0
     whenever the desired velocity was above the arm's limits (for joint velocities
     ``JOINT_SPEED_SHARE`` of them) and was scaled down uniformly to them; ``fault`` is 1.0
     when an input was bad (NaN, inf, a desired velocity beyond ``FAULT_FACTOR`` × the limits)
-    and ``on_fault="stop"`` sent the safe stop instead (``ncds_drake.systems.fault``:
-    τ_g(q) − D_stop q̇, zero torque when the plant state is bad; with ``"raise"`` a bad
-    input raises ``RuntimeError``).
+    and ``on_fault="stop"`` sent the safe stop instead (``ncds_drake.systems.fault``: the
+    arm braked to rest, q̈ = −α K_stop q̇ by inverse dynamics within the effort limits, zero
+    torque when the plant state is bad; with ``"raise"`` a bad input raises ``RuntimeError``).
 
     The subclass sets ``_plant``, ``_plant_context``, ``_nq``, ``_nv``, ``_arm_v``,
     ``_finger_v`` and ``_gains`` (with ``finger_damping``) before ``_declare_command``.
@@ -58,6 +59,7 @@ class TorqueCommandSystem(LeafSystem):
         self._effort_limit = np.array([plant.get_joint_actuator(index).effort_limit()
                                        for index in plant.GetJointActuatorIndices()])
         self._lower_limit = -self._effort_limit
+        self._arm_effort = (self._B @ self._effort_limit)[self._arm_v]   # per arm joint
         self._state_port_checked, self._velocity_port_checked = state_port, velocity_port
         self.velocity_limit = np.asarray(velocity_limit, dtype=float)
         self._scaled_limit = share * self.velocity_limit
@@ -91,15 +93,36 @@ class TorqueCommandSystem(LeafSystem):
                 return problem
         return None
 
+    def _within_effort(self, tau_a: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The arm's inverse-dynamics torque α τ_a + h (τ_a = M q̈_des, h = C q̇ − τ_g) with the
+        largest α ∈ [0, 1] that keeps every arm actuator within its effort limit: the closed
+        loop is q̈ = α q̈_des, every joint's acceleration scaled by the same share, so a joint
+        another joint's clipped torque would drive past its desired velocity is not (clipping
+        one actuator breaks M's decoupling). With h itself beyond a limit, α = 0 and the
+        clipping after this says so. Returns (torque, α < 1)."""
+        room = np.where(tau_a > 0, self._arm_effort - h, -self._arm_effort - h)
+        if np.any(room * np.sign(tau_a) < 0):
+            alpha = 0.0
+        else:
+            moving = tau_a != 0
+            alpha = min(1.0, float((room[moving] / tau_a[moving]).min())) if moving.any() else 1.0
+        return alpha * tau_a + h, alpha < 1.0
+
     def _stop_tau(self, x: np.ndarray) -> np.ndarray:
-        """The safe stop: gravity compensation and joint damping only (zero for a bad state)."""
+        """The safe stop: the arm braked to rest by inverse dynamics, q̈ = −α K_stop q̇ within the
+        effort limits (``STOP_RATE``; pure damping in the closed loop, no target), the fingers
+        damped, gravity compensated; zero torque for a bad state."""
         tau = np.zeros(self._nv)
         if not_finite(x):
             return tau
-        self._plant.SetPositionsAndVelocities(self._plant_context, x)
-        tau_g = -self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        plant, ctx = self._plant, self._plant_context
+        plant.SetPositionsAndVelocities(ctx, x)
+        tau_g = -plant.CalcGravityGeneralizedForces(ctx)
         v = x[self._nq:]
-        tau[self._arm_v] = tau_g[self._arm_v] - STOP_DAMPING * v[self._arm_v]
+        vdot = np.zeros(self._nv)
+        vdot[self._arm_v] = -STOP_RATE * v[self._arm_v]
+        h = plant.CalcBiasTerm(ctx) + tau_g
+        tau[self._arm_v], _ = self._within_effort(np.dot(plant.CalcMassMatrix(ctx), vdot)[self._arm_v], h[self._arm_v])
         tau[self._finger_v] = tau_g[self._finger_v] - self._gains.finger_damping * v[self._finger_v]
         return tau
 
@@ -108,18 +131,18 @@ class TorqueCommandSystem(LeafSystem):
         problem = self._input_problem(context)
         if problem is not None and self.on_fault == "raise":
             raise fault_error(self, context, problem)
-        limited = False
+        limited = at_effort = False
         if problem is None:
             v_des = self._velocity_port_checked.Eval(context)
             ratio = float((np.abs(v_des) / self._scaled_limit).max())
             limited = ratio > 1.0
-            tau, scaled = self._tau(context, x, v_des / ratio if limited else v_des)
+            tau, scaled, at_effort = self._tau(context, x, v_des / ratio if limited else v_des)
             limited = limited or scaled
         else:
             tau = self._stop_tau(x)
         u = tau[self._actuated] if self._actuated is not None else self._B.T @ tau
         u_clipped = u.clip(self._lower_limit, self._effort_limit)
-        value.set_value((u_clipped, bool((u_clipped != u).any()), limited, problem is not None))
+        value.set_value((u_clipped, at_effort or bool((u_clipped != u).any()), limited, problem is not None))
 
     def _CalcTorque(self, context, output: BasicVector):
         output.SetFromVector(self._command.Eval(context)[0])

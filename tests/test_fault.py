@@ -17,7 +17,7 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.skills import load_skill
 from ncds_drake.systems.controller import CARTESIAN_SPEED_LIMIT, CartesianImpedanceController
 from ncds_drake.systems.end_effector import EndEffectorCommand, EndEffectorState
-from ncds_drake.systems.fault import STOP_DAMPING
+from ncds_drake.systems.fault import STOP_RATE
 from ncds_drake.systems.joint_control import JointVelocityController
 from ncds_drake.systems.modulation_system import ModulationSystem
 from ncds_drake.systems.phase_switch import PhaseSwitch
@@ -174,18 +174,44 @@ def controller_cases(plant):
     ]
 
 
-def stop_torque(plant, x):
-    """τ_g(q) − D_stop q̇ on the arm, τ_g − d q̇ on the fingers, in actuator order."""
+def assert_braking(plant, x, u, limit):
+    """u (actuator order) brakes the arm: within the effort limits, and the arm's acceleration
+    its rows ask for, M_arm⁻¹(τ − C q̇ + τ_g)_arm (the fingers' held), is −c q̇ with one
+    0 < c ≤ STOP_RATE for all 7 joints (each joint slows, none is driven by another),
+    c = STOP_RATE where the limits allow it; the fingers get τ_g − d q̇. Returns c."""
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= limit)
     context = plant.CreateDefaultContext()
     plant.SetPositionsAndVelocities(context, x)
-    tau = -plant.CalcGravityGeneralizedForces(context)
+    tau_g = -plant.CalcGravityGeneralizedForces(context)
+    tau = plant.MakeActuationMatrix() @ u
     v = x[plant.num_positions():]
-    tau[:7] -= STOP_DAMPING * v[:7]
-    tau[7:] -= 5.0 * v[7:]
-    return plant.MakeActuationMatrix().T @ tau
+    vdot = np.linalg.solve(plant.CalcMassMatrix(context)[:7, :7], (tau - plant.CalcBiasTerm(context) - tau_g)[:7])
+    c = -float(vdot[:7] @ v[:7]) / float(v[:7] @ v[:7])
+    np.testing.assert_allclose(vdot[:7], -c * v[:7], atol=1e-9 * max(1.0, np.abs(vdot[:7]).max()))
+    assert 0.0 < c <= STOP_RATE * (1 + 1e-9)
+    np.testing.assert_allclose(tau[7:], tau_g[7:] - 5.0 * v[7:], rtol=1e-12, atol=1e-12)
+    return c
 
 
-def test_every_controller_port_raises_or_sends_damping_only_torques(plant):
+def test_the_safe_stop_brakes_every_joint_within_the_effort_limits(plant):
+    """At a moderate speed the stop brakes at the full rate; at the joints' velocity limits,
+    where that would need more than the effort limits, at a lower common rate (α < 1), never
+    by clipping one actuator (which would let the others drive it)."""
+    controller = JointVelocityController(plant, on_fault="stop")
+    limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
+    x = panda_state(plant)
+    fast = x.copy()
+    fast[plant.num_positions():plant.num_positions() + 7] = plant.GetVelocityUpperLimits()[:7] * np.r_[1, -1, 1, -1, 1, -1, 1]
+    rates = []
+    for state in (x, fast):
+        context = controller.CreateDefaultContext()
+        fix(controller, context, {"plant_state": state, "desired_velocity": np.full(7, np.nan)})
+        assert controller.GetOutputPort("fault").Eval(context)[0] == 1.0
+        rates.append(assert_braking(plant, state, controller.GetOutputPort("torque").Eval(context), limit))
+    assert rates[0] == pytest.approx(STOP_RATE, rel=1e-9) and rates[1] < 0.99 * STOP_RATE
+
+
+def test_every_controller_port_raises_or_brakes_the_arm(plant):
     limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
     for make, values, bound in controller_cases(plant):
         stopping, raising = make("stop"), make("raise")
@@ -211,8 +237,7 @@ def test_every_controller_port_raises_or_sends_damping_only_torques(plant):
                 if port.get_name() == "plant_state":
                     np.testing.assert_array_equal(tau, 0.0)      # no state to compensate gravity with
                 else:
-                    np.testing.assert_allclose(tau, np.clip(stop_torque(plant, values["plant_state"]), -limit, limit),
-                                               rtol=1e-12, atol=1e-12)
+                    assert_braking(plant, values["plant_state"], tau, limit)
 
 
 # ------------------------------------------------------------------------- the closed loop
@@ -316,7 +341,7 @@ def test_a_desired_velocity_above_the_limits_is_scaled_to_them(plant):
         assert controller.GetOutputPort("fault").Eval(context)[0] == 0.0
         x = values["plant_state"]
         ratio = float((np.abs(fast) / controller._scaled_limit).max())      # to the share of the limits
-        law, _ = controller._tau(context, x, fast / ratio)
+        law, *_ = controller._tau(context, x, fast / ratio)
         limit = np.array([plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()])
         np.testing.assert_allclose(tau, np.clip(plant.MakeActuationMatrix().T @ law, -limit, limit), rtol=1e-12)
 
@@ -348,7 +373,7 @@ def test_a_twist_the_joints_cannot_follow_is_scaled_to_their_share(plant):
         assert (ratio > 1.0) == scaled
         assert controller.GetOutputPort("limited").Eval(context)[0] == float(scaled)
         assert controller.GetOutputPort("fault").Eval(context)[0] == 0.0
-        law, _ = controller._tau(context, x, twist / max(ratio, 1.0))      # at the share: not scaled again
+        law, *_ = controller._tau(context, x, twist / max(ratio, 1.0))      # at the share: not scaled again
         np.testing.assert_allclose(controller.GetOutputPort("torque").Eval(context),
                                    np.clip(plant.MakeActuationMatrix().T @ law, -effort, effort), rtol=1e-12)
         if scaled:                   # the undamped least-norm velocity of the scaled twist: at the share

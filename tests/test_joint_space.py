@@ -233,6 +233,19 @@ def test_controller_tracks_a_constant_joint_velocity(data):
     assert np.abs(q[:, 7:]).max() < 1e-3                # fingers held closed
 
 
+def test_a_step_beyond_the_effort_limits_scales_every_joint_alike(data):
+    """From rest, a step to 80 % of the velocity limits needs more than the wrist's 12 N·m:
+    the accelerations are scaled down together (q̈ = α K_v (q̇_des − q̇)), so every joint is at
+    the same share of its desired velocity at every step and none overshoots it (clipping the
+    wrist alone let the others drive it past its limit)."""
+    v_des = 0.8 * np.array([2.175] * 4 + [2.61] * 3) * np.r_[1, -1, 1, -1, 1, -1, 1]
+    t, q, v, saturated = _closed_loop(data.target, v_des, 0.2)
+    share = v[:, :7] / v_des
+    assert saturated[:5].all() and not saturated[-20:].any()
+    assert share.max() < 1.0 + 2e-3 and share[-1].min() > 0.99
+    assert np.ptp(share, axis=1).max() < 0.02
+
+
 def test_controller_holds_the_arm_still_against_gravity(data):
     for q0 in (data.target, data.positions[3][0]):
         t, q, v, saturated = _closed_loop(q0, np.zeros(7), 1.0)

@@ -172,7 +172,7 @@ class Scenario:
     hardware: str = "sim"
     lcm: Lcm = field(default_factory=Lcm)
     # A bad input or result (NaN, inf, a command beyond the arm's limits): "raise" ends the run
-    # with the error; "stop" sends the safe stop (zero velocity, damping-only torques) and logs
+    # with the error; "stop" sends the safe stop (zero velocity, the arm braked to rest) and logs
     # when (ncds_drake.systems.fault); "auto": "stop" with hardware lcm, else "raise".
     on_fault: str = "auto"
 
