@@ -167,6 +167,8 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._finger_v = index_of([joint.velocity_start() for joint in fingers])
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
         self._joint_speed_limit = plant.GetVelocityUpperLimits()[self._arm_v]
+        self._joint_speed_scale = 1.0 / self._joint_speed_limit
+        self._joint_damping = JOINT_DAMPING * np.eye(6)
 
         q_nominal = np.asarray(q_nominal, dtype=float).ravel()
         if q_nominal.size not in (len(arm), len(arm) + len(fingers)) or not np.all(np.isfinite(q_nominal)):
@@ -233,12 +235,10 @@ class CartesianImpedanceController(TorqueCommandSystem):
     def joint_speed_ratio(self, J_WE: np.ndarray, V_WE_des: np.ndarray) -> float:
         """max_i |q̇_i| / q̇_max,i of the least-norm joint velocity q̇ = Jᵀ(J Jᵀ + δI)⁻¹ V_des that
         realizes the desired twist (δ = ``JOINT_DAMPING``: bounded near a singularity)."""
-        JJt = np.dot(J_WE, J_WE.T)
-        JJt.flat[::7] += JOINT_DAMPING
-        _, y, info = lapack.dposv(JJt, V_WE_des)          # Cholesky: J Jᵀ + δI is positive definite
+        _, y, info = lapack.dposv(np.dot(J_WE, J_WE.T) + self._joint_damping, V_WE_des)   # Cholesky: SPD
         if info != 0:
             raise RuntimeError(f"{type(self).__name__}: J Jᵀ + δI is not positive definite (LAPACK info {info})")
-        return float((np.abs(np.dot(J_WE.T, y)) / self._joint_speed_limit).max())
+        return float(np.max(np.abs(np.dot(J_WE.T, y)) * self._joint_speed_scale))
 
     def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
         plant, ctx, gains = self._plant, self._plant_context, self._gains

@@ -42,9 +42,16 @@ class ModulationSystem(LeafSystem):
     A state inside an obstacle, or NaN or inf on an input, raises ``RuntimeError`` with the
     reason, which stops a simulation there (``on_fault="raise"``), or sends a zero velocity
     with ``fault`` = [1.0] (``"stop"``, ``ncds_drake.systems.fault``).
+
+    ``period`` [s] (None: outputs computed from the inputs whenever they are evaluated, a
+    direct feedthrough) holds the outputs between periodic updates (a zero-order hold, as a
+    skill system holds its field): the station's chain runs the modulation at the field's
+    rate, so a 1 kHz plant does not recompute it every step (the hand moves ≲ 2 mm per 5 ms
+    hold, well inside a cylinder's margin).
     """
 
-    def __init__(self, obstacles, dim: int, reactivity: float = 1.0, on_fault: str = "raise", target=None):
+    def __init__(self, obstacles, dim: int, reactivity: float = 1.0, on_fault: str = "raise", target=None,
+                 period: float | None = None):
         super().__init__()
         self.on_fault = checked_mode(on_fault)
         self._dim = positive_int(dim, "dim")
@@ -65,12 +72,25 @@ class ModulationSystem(LeafSystem):
             "modulated velocity, fault flag",
             ValueProducer(allocate=AbstractValue.Make((np.zeros(self._dim), False)).Clone, calc=self._calc),
             {self.all_input_ports_ticket()})
-        self.DeclareVectorOutputPort("velocity", self._dim,
-                                     lambda context, out: out.SetFromVector(self._result.Eval(context)[0]),
-                                     prerequisites_of_calc={self._result.ticket()})
-        self.DeclareVectorOutputPort("fault", 1,
-                                     lambda context, out: out.SetAtIndex(0, float(self._result.Eval(context)[1])),
-                                     prerequisites_of_calc={self._result.ticket()})
+        if period is None:
+            self.DeclareVectorOutputPort("velocity", self._dim,
+                                         lambda context, out: out.SetFromVector(self._result.Eval(context)[0]),
+                                         prerequisites_of_calc={self._result.ticket()})
+            self.DeclareVectorOutputPort("fault", 1,
+                                         lambda context, out: out.SetAtIndex(0, float(self._result.Eval(context)[1])),
+                                         prerequisites_of_calc={self._result.ticket()})
+            return
+        self._held_velocity = self.DeclareDiscreteState(self._dim)
+        self._held_fault = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(positive(period, "period"), 0.0, self._hold)
+        self.DeclareInitializationDiscreteUpdateEvent(self._hold)
+        self.DeclareStateOutputPort("velocity", self._held_velocity)
+        self.DeclareStateOutputPort("fault", self._held_fault)
+
+    def _hold(self, context: Context, discrete_state):
+        velocity, fault = self._result.Eval(context)
+        discrete_state.get_mutable_vector(self._held_velocity).SetFromVector(velocity)
+        discrete_state.get_mutable_vector(self._held_fault).SetAtIndex(0, float(fault))
 
     @property
     def obstacles(self) -> list:

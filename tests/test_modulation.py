@@ -439,6 +439,31 @@ def test_system_ports():
     assert system.GetOutputPort("velocity").size() == 3
 
 
+def test_a_period_holds_the_modulated_velocity_between_updates():
+    """With ``period`` the output is modulate's at the state of the last update (a zero-order
+    hold, no feedthrough), refreshed at the next update; a bad state in between stops it there."""
+    obstacles, f = [Sphere([2.0, 0.0], 0.8)], np.array([-3.0, -1.0])
+    x1, x2 = np.array([3.0, 1.0]), np.array([3.5, -0.5])
+    system = ModulationSystem(obstacles, 2, period=0.005)
+    assert not system.HasDirectFeedthrough(0, 0)
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    system.GetInputPort("state").FixValue(context, x1)
+    system.GetInputPort("velocity").FixValue(context, f)
+    simulator.Initialize()
+    held = modulate(obstacles, x1, f)
+    system.GetInputPort("state").FixValue(context, x2)
+    np.testing.assert_allclose(system.GetOutputPort("velocity").Eval(context), held, rtol=1e-12)
+    simulator.AdvanceTo(0.006)
+    np.testing.assert_allclose(system.GetOutputPort("velocity").Eval(context), modulate(obstacles, x2, f), rtol=1e-12)
+    assert not np.allclose(held, modulate(obstacles, x2, f))
+    system.GetInputPort("state").FixValue(context, np.array([2.0, 0.1]))     # inside the sphere
+    with pytest.raises(RuntimeError, match="ModulationSystem at t=0.010 s: .*inside obstacles"):
+        simulator.AdvanceTo(0.011)
+    with pytest.raises(NCDSError, match="period"):
+        ModulationSystem(obstacles, 2, period=0.0)
+
+
 def test_system_output_is_modulate_with_the_constructor_obstacles():
     obstacles = [Sphere([2.0, 0.0], 0.8), Ellipsoid([2.0, 2.0], [0.3, 0.6])]
     x, f = np.array([3.0, 1.0]), np.array([-3.0, -1.0])

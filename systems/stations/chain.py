@@ -134,7 +134,8 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
                      for xy, r, _h, m in station.cylinders]
         check_free(cylinders, np.stack([station.x_start, skill.target]), "start and target")
         mod = add("modulation", ModulationSystem(cylinders, 2, sp.reactivity, on_fault=mode,
-                                                 target=skill.target if sp.towards_target else None))
+                                                 target=skill.target if sp.towards_target else None,
+                                                 period=1.0 / field_rate(sc, skill)))
         builder.Connect(state, mod.GetInputPort("state"))
         builder.Connect(velocity, mod.GetInputPort("velocity"))
         velocity = mod.GetOutputPort("velocity")
