@@ -173,3 +173,18 @@ def test_quick_campaign_has_no_nan_no_limit_violation_no_entry():
     curve = bench.push_curve(records)
     assert [r["magnitude_n"] for r in curve["rows"]] == [0.0, 30.0, 60.0]
     assert curve["rows"][0]["returned"] == 1          # no push: the hand reaches the target
+
+
+def test_campaign_starts_are_drawn_out_of_contact():
+    """A joint-space start 46 mm into the table (run 37's first draw) is in contact and drawn
+    again; the station's home configuration is not; the run prepared is contact-free."""
+    bench = load_bench()
+    built = bench.build("joint_space", -1)
+    into_table = np.array(built.station.q0, dtype=float)
+    into_table[:7] = [-0.698, 0.869, 0.511, -1.967, -0.405, 2.459, -1.423]
+    assert bench.in_contact(built, into_table)
+    assert not bench.in_contact(built, built.station.q0)
+    task = next(t for t in bench.tasks_for(False) if t[0] == "joint_space" and t[1]["index"] == 37)
+    bench.prepare("joint_space", task[1])
+    assert not bench.in_contact(built, task[1]["q0"])
+    assert not np.allclose(task[1]["q0"][:7], into_table[:7], atol=1e-3)
