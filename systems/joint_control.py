@@ -17,9 +17,9 @@ down together, τ = α M K_v (q̇_des − q̇) + C q̇ − τ_g with the largest
 limits (``TorqueCommandSystem._within_effort``): the loop is q̈ = α K_v (q̇_des − q̇), so no
 joint is driven past its desired velocity by another joint's clipped torque (clipping one
 actuator alone breaks M's decoupling: a step to 80 % of the velocity limits overshot them
-by 2.9 % that way, ``tests/test_joint_space.py``). This is never silent: the ``saturated`` output is 1.0 on every evaluation where α < 1
-or some actuator was clipped. NaN or
-inf on any input, or a desired velocity beyond twice the joints' velocity limits, raises
+by 2.9 % that way, ``tests/test_joint_space.py``). This is never silent: the ``saturated``
+output is 1.0 on every evaluation where α < 1 or some actuator was clipped. NaN or inf on
+any input, or a desired velocity beyond twice the joints' velocity limits, raises
 ``RuntimeError`` naming the port, or with ``on_fault="stop"`` sends the safe stop and sets
 ``fault`` (``ncds_drake.systems.fault``); above the limits but within twice them, q̇_des is
 scaled down uniformly to them and ``limited`` says so; bad gains or construction
