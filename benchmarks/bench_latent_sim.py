@@ -1,8 +1,10 @@
 """The latent-skill Drake scenarios against the issue's targets, with the bundled latent
 skills (models/skills/pose.skill, models/skills/panda_v.skill; `make skill` retrains them):
 
+- full_pose: the final pose within 2 mm and 0.5° of the target, the TCP path within 8 mm of the
+  demonstration (issue 16);
 - joint_space: the V-shape skill reproduced, its target reached within 5 mm at the TCP;
-- full_pose and joint_space at real-time factor ≥ 1.0 (plant 1 kHz, latent field 25 / 50 Hz,
+- full_pose and joint_space at real-time factor ≥ 1.5 (issue 19) (plant 1 kHz, latent field 100 Hz,
   the scenarios' float64 numpy query; ``--compile``: the AOTInductor query from the compile
   cache, whose one-off build or load time is reported, not counted).
 Every start demonstration is run for ``--duration`` simulated seconds.
@@ -43,19 +45,23 @@ def main():
         for demo in (a.demos if a.demos else range(skill.dataset.n_demos)):
             r = simulate(dataclasses.replace(scenario, latent_field_rate=rate, start_demo=demo), skill, a.duration)
             if name == "full_pose":
-                error = f"{r['final_position_error_mm']:.2f} mm, {r['final_orientation_error_deg']:.2f}°"
-                ok = None
+                error = f"{r['final_position_error_mm']:.3f} mm, {r['final_orientation_error_deg']:.4f}°"
+                ok = r["final_position_error_mm"] <= 2.0 and r["final_orientation_error_deg"] <= 0.5
+                path_ok = "met" if r["path_paper_dtwd_mm"] <= 8.0 else "MISSED"
             else:
                 error = f"{r['final_tcp_error_mm']:.2f} mm (joints {r['final_joint_error_rad']:.4f} rad)"
                 ok = r["final_tcp_error_mm"] <= 5.0
+                path_ok = ""
             rtf = r["real_time_factor"]
             raw.append({"scenario": name, "field_hz": rate, "start_demo": demo, "compile_s": compile_s,
                         **{k: v for k, v in r.items() if isinstance(v, (int, float, str, bool))}})
-            rows.append([name, f"{rate:g}", demo, error, "met" if ok else ("" if ok is None else "MISSED"),
-                         f"{r['path_paper_dtwd_mm']:.1f}", f"{rtf:.2f}", "met" if rtf >= 1.0 else "MISSED",
+            rows.append([name, f"{rate:g}", demo, error, "met" if ok else "MISSED",
+                         f"{r['path_paper_dtwd_mm']:.1f}", path_ok, f"{rtf:.2f}", "met" if rtf >= 1.5 else "MISSED",
                          f"{compile_s:.0f}"])
-    body = (table(["scenario", "field [Hz]", "start demo", "final error (TCP)", "≤ 5 mm", "TCP path vs demo, paper 'DTWD' [mm]",
-                   "real-time factor", "≥ 1.0", "compile [s]"], rows)
+    body = (table(["scenario", "field [Hz]", "start demo", "final error (TCP)", "target", "TCP path vs demo, paper "
+                   "'DTWD' [mm]", "≤ 8 mm", "real-time factor", "≥ 1.5", "compile [s]"], rows)
+            + "\n\nTargets (issue 16): full_pose final error ≤ 2 mm and 0.5°, path ≤ 8 mm; joint_space within 5 mm "
+              "from every start. Real-time factor ≥ 1.5: issue 19."
             + f"\n\n{a.duration:g} s simulated per run; plant 1 kHz, latent field at the rate shown (zero-order hold), "
               "one torch thread, no Meshcat; the latent query "
               + ("compiled (AOTInductor, from the compile cache)." if a.compile else "in float64 numpy (`fast_query`)."))

@@ -84,7 +84,9 @@ def test_decoded_velocity_is_the_decoder_jacobian_times_the_latent_velocity(late
     zt = torch.as_tensor(z, dtype=torch.float32)
     with torch.no_grad():
         zdot = latent4d.latent.field(zt)
-    J = torch.autograd.functional.jacobian(lambda a: latent4d.vae.decode(a).sum(0), zt).permute(1, 0, 2)
+    def sheet_point(a):      # Φ(z, e(z)): the decoder's mean μ(z), bent through the target
+        return latent4d.vae.chart(torch.cat([a, latent4d.sheet_offset(a)], -1))
+    J = torch.autograd.functional.jacobian(lambda a: sheet_point(a).sum(0), zt).permute(1, 0, 2)
     expected = torch.einsum("bij,bj->bi", J, zdot).numpy()
     v = latent4d.velocity(x)
     assert np.allclose(v, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max())

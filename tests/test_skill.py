@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from ncds_drake.errors import NCDSError, SkillFileError
+from ncds_drake.skills.base import SKILL_VERSION
 from ncds_drake.skills.plain import Skill
 
 
@@ -19,7 +20,7 @@ def test_round_trip(line_skill, line_skill_file):
 
 def test_file_loads_with_weights_only(line_skill_file):
     d = torch.load(line_skill_file, weights_only=True)
-    assert d["format"] == "ncds-drake-skill" and d["version"] == 1
+    assert d["format"] == "ncds-drake-skill" and d["version"] == SKILL_VERSION
     assert set(d["metadata"]) >= {"dataset", "training_seconds", "final_loss"}
 
 

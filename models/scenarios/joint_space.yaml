@@ -2,7 +2,7 @@
 # inverse dynamics; results at the joints and, through forward kinematics, at the TCP.
 name: joint_space
 duration: 10.0
-latent_field_rate: 50.0
+latent_field_rate: 100.0
 start_demo: 0
 space: !Joint
   # K_v = 150 /s (time constant 6.7 ms). The bundled panda_v skill's chart is steep near the

@@ -2,15 +2,17 @@
 
 A latent skill's motion is the push-forward by the chart Φ (``skills.latent``) of
 
-    u̇ = [s(‖z_e‖) f(z), −k z_e],   u = Φ⁻¹(x) = [z, z_e].
+    u̇ = [s(‖w‖) f(z), ∂e/∂z s f(z) − k w],   u = Φ⁻¹(x) = [z, z_e],   w = z_e − e(z)
 
-Three sampled checks, each of the function the code computes:
+(``latent.sheet``; e ≡ 0 without a target sheet). Three sampled checks, each of the
+function the code computes:
 
 1. ``latent``: the latent field f in z (``audit_skill``; in its own metric for ``metric``);
-2. ``chart``: the gated dynamics u̇(u) on z over the latent audit box and z_e up to
-   3 r₀, in the metric Θ(u) = diag(Θ_f(z), I) (Θ_f = J_ψ/s for a metric latent field, I
-   otherwise). No violation here means the decoded field contracts, at the sampled points,
-   in the metric pulled back from the chart, M(x) = J_Φ⁻ᵀ ΘᵀΘ J_Φ⁻¹;
+2. ``chart``: the gated dynamics u̇(u) on z over the latent audit box and w up to 3 r₀, in
+   the metric Θ(u) = diag(Θ_f(z), I) ∂(z, w)/∂(z, z_e) (Θ_f = J_ψ/s for a metric latent
+   field, I otherwise; the second factor is the sheet's shear, I without a sheet). No
+   violation here means the decoded field contracts, at the sampled points, in the metric
+   pulled back from the chart, M(x) = J_Φ⁻ᵀ ΘᵀΘ J_Φ⁻¹;
 3. ``ambient``: the decoded field ẋ(x) at the same points mapped to x = Φ(u), in the
    Euclidean metric of the robot's coordinates. A violation here is expected wherever the
    decoder bends, and is not a failure of (2); points where ∂ẋ/∂x is not finite (e.g. an
@@ -28,8 +30,8 @@ CHART_RADIUS = 3.0  # z_e is sampled up to this multiple of the manifold toleran
 
 
 def chart_points(skill, cfg: AuditConfig) -> np.ndarray:
-    """u = [z, z_e]: z uniform on the latent audit box, z_e in random directions with ‖z_e‖
-    uniform in [0, 3 r₀] (a quarter of them exactly on the manifold)."""
+    """u = [z, e(z) + w]: z uniform on the latent audit box, w in random directions with ‖w‖
+    uniform in [0, 3 r₀] (a quarter of them exactly on the sheet)."""
     rng = np.random.default_rng(cfg.seed + 7)
     lo, hi = enlarge(*skill.latent.dataset.bounds(), cfg.enlarge)
     n, d, D = max(cfg.samples, 16), skill.latent_dim, skill.dim
@@ -38,20 +40,28 @@ def chart_points(skill, cfg: AuditConfig) -> np.ndarray:
     direction /= np.linalg.norm(direction, axis=1, keepdims=True).clip(1e-12)
     radius = rng.uniform(0, CHART_RADIUS * skill.manifold_tolerance, size=(n, 1))
     radius[: n // 4] = 0.0
-    return np.concatenate([z, radius * direction], axis=1)
+    with torch.no_grad():
+        offset = skill.sheet_offset(torch.as_tensor(z, dtype=skill.dtype)).double().numpy()
+    return np.concatenate([z, offset + radius * direction], axis=1)
 
 
 def chart_metric(skill):
-    """u ↦ Θ(u) = diag(Θ_f(z), I) (B, D, D), or None when Θ_f = I (then Θ = I)."""
+    """u ↦ Θ(u) = diag(Θ_f(z), I) ∂(z, w)/∂(z, z_e) (B, D, D), or None when both factors are I."""
     latent = skill.latent
-    if not hasattr(latent.model, "chart"):
+    has_chart = hasattr(latent.model, "chart")
+    if not has_chart and skill.sheet is None:
         return None
     d, D = skill.latent_dim, skill.dim
 
     def theta(u):
-        _, J = latent.model.chart((u[:, :d] - latent.center) / latent.scale)
+        z = u[:, :d]
         out = torch.eye(D, dtype=u.dtype).repeat(len(u), 1, 1)
-        out[:, :d, :d] = J / latent.scale
+        if has_chart:
+            out[:, :d, :d] = latent.model.chart((z - latent.center) / latent.scale)[1] / latent.scale
+        if skill.sheet is not None:     # the shear's block ∂w/∂z = −∂e/∂z
+            shear = torch.eye(D, dtype=u.dtype).repeat(len(u), 1, 1)
+            shear[:, d:, :d] = -skill.sheet.jacobian(z)
+            out = out @ shear
         return out
     return theta
 
@@ -74,7 +84,9 @@ def audit_latent_skill(skill, cfg: AuditConfig | None = None) -> dict:
     jac = (lambda p: jacobian_of(s64.chart_velocity, p)) if theta is None else \
         generalized_jacobians(s64.chart_velocity, theta)
     report["chart"] = summary(max_sym_eigenvalues(None, u, cfg.batch, jac))
-    report["chart"]["metric"] = "I" if theta is None else "diag(J_ψ/s, I)"
+    report["chart"]["metric"] = ("I" if theta is None else "diag(J_ψ/s, I)" if s64.sheet is None
+                                 else "diag(J_ψ/s, I) · shear" if hasattr(s64.latent.model, "chart")
+                                 else "shear")
     with torch.no_grad():
         x = s64.vae.chart(torch.as_tensor(u, dtype=torch.float64)).numpy()
     report["ambient"] = summary(max_sym_eigenvalues(s64.field, x, cfg.batch, strict=False))

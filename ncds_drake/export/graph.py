@@ -31,6 +31,7 @@ from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.fields.coupling import S_MAX, Coupling, CouplingChart
 from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.potential import PotentialField
+from ncds_drake.latent.sheet import gated_chart_velocity
 from ncds_drake.skills.base import SkillBase
 
 EXPORTABLE = "plain skills (models metric, potential, mlp, node, and ncds with quadrature) and latent skills on them"
@@ -219,7 +220,7 @@ def two_norm_ratio(x: torch.Tensor) -> torch.Tensor:
 
 
 class LatentField(nn.Module):
-    """ẋ = J_Φ(u) u̇, u = Φ⁻¹(x), u̇ = [s(‖z_e‖) f(z), −k z_e], as ``LatentSkill.field``.
+    """ẋ = J_Φ(u) u̇, u = Φ⁻¹(x), u̇ = [s(‖w‖) f(z), ∂e/∂z s f − k w], as ``LatentSkill.field``.
 
     Φ and Φ⁻¹ are ``LatentVAE.chart`` and ``chart_inverse`` with the orientation head
     h(v) = π b(tanh v) written out (:func:`two_norm_ratio`) and without the first-cover check
@@ -233,6 +234,7 @@ class LatentField(nn.Module):
         self.latent_dim = skill.latent_dim
         self.rate = float(skill.transition_rate)
         self.tolerance = float(skill.manifold_tolerance)
+        self.sheet = skill.sheet
         self.orientation = tuple(skill.vae.config.orientation)
 
     def chart(self, u: torch.Tensor) -> torch.Tensor:
@@ -253,12 +255,8 @@ class LatentField(nn.Module):
         return self.vae.flow.inverse((torch.stack(parts, dim=-1) - self.vae.center) / self.vae.scale)
 
     def chart_velocity(self, u: torch.Tensor, z_dot: torch.Tensor) -> torch.Tensor:
-        """u̇ = [s(‖z_e‖) ż, −k z_e] (``LatentSkill.chart_velocity``)."""
-        z_e = u[:, self.latent_dim:]
-        r = z_e.norm(dim=-1, keepdim=True)
-        r0 = self.tolerance
-        gate = torch.where(r <= r0, torch.ones_like(r), torch.exp(-((r - r0) / r0) ** 2))
-        return torch.cat([gate * z_dot, -self.rate * z_e], dim=-1)
+        """u̇ = [s(‖w‖) ż, ∂e/∂z s ż − k w] (``LatentSkill.chart_velocity``)."""
+        return gated_chart_velocity(u, z_dot, self.latent_dim, self.rate, self.tolerance, self.sheet)
 
     def push_forward(self, u: torch.Tensor, u_dot: torch.Tensor) -> torch.Tensor:
         """ẋ = J_Φ(u) u̇, one JVP."""

@@ -25,6 +25,7 @@ import torch
 from ncds_drake.errors import NCDSError
 from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.latent.flows import SplineFlow
+from ncds_drake.latent.sheet import gated_chart_velocity_np
 
 
 def metric_spline_field(skill):
@@ -98,6 +99,7 @@ class LatentQuery:
         self.orientation = tuple(vae.config.orientation)
         self.latent_dim = skill.latent_dim
         self.rate, self.tolerance = float(skill.transition_rate), float(skill.manifold_tolerance)
+        self.sheet = skill.sheet
         self.latent = latent_field(skill.latent)
 
     def to_flow(self, x: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -135,15 +137,10 @@ class LatentQuery:
         return self.from_flow_tangent(boxes, self.flow.push_forward(flow_saved, u_dot[None]))[0]
 
     def chart_velocity(self, u: np.ndarray, z_dot: np.ndarray | None = None) -> np.ndarray:
-        """u̇ = [s(‖z_e‖) ż, −k z_e], ż = f(z) unless given (``LatentSkill.chart_velocity``)."""
-        d = self.latent_dim
-        z, z_e = u[:, :d], u[:, d:]
-        r = np.sqrt((z_e * z_e).sum(-1, keepdims=True))
-        r0 = self.tolerance
-        gate = np.where(r <= r0, 1.0, np.exp(-((r - r0) / r0) ** 2))
+        """u̇ = [s(‖w‖) ż, ∂e/∂z s ż − k w], ż = f(z) unless given (``LatentSkill.chart_velocity``)."""
         if z_dot is None:
-            z_dot = self.latent(np.ascontiguousarray(z))
-        return np.concatenate([gate * z_dot, -self.rate * z_e], -1)
+            z_dot = self.latent(np.ascontiguousarray(u[:, :self.latent_dim]))
+        return gated_chart_velocity_np(u, z_dot, self.latent_dim, self.rate, self.tolerance, self.sheet)
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u, saved = self.chart_inverse(x)

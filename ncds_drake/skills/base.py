@@ -35,7 +35,7 @@ from ncds_drake.validate import as_states, positive, positive_int
 from ncds_drake.version import __version__
 
 SKILL_FORMAT = "ncds-drake-skill"
-SKILL_VERSION = 1
+SKILL_VERSION = 2   # 2: a latent skill may carry a target sheet (``latent.sheet``); version-1 files load unchanged
 KINDS: dict[str, type] = {}          # file kind → class, filled by ``class X(SkillBase, kind=...)``
 
 Field = Callable[[torch.Tensor], torch.Tensor]

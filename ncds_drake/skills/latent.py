@@ -2,15 +2,17 @@
 
 In the chart u = Φ⁻¹(x) = [z, z_e] (``latent.vae``) the dynamics are
 
-    ż   = s(‖z_e‖) f(z)      the latent NCDS field, gated by s,
-    ż_e = −k z_e             the transition back onto the decoder's manifold,
+    ż = s(‖w‖) f(z)      the latent NCDS field, gated by s,
+    ẇ = −k w             the transition back onto the sheet w = z_e − e(z) = 0,
 
-and the ambient velocity is their push-forward ẋ = J_Φ(u) u̇ (one forward-mode JVP). On the
-manifold (z_e = 0) this is the paper's decoding ẋ = J_μ(z) ż (eq. velocity_map). Off it,
-the gate s(r) = 1 for r ≤ r₀ and exp(−((r − r₀)/r₀)²) beyond holds the latent field back
-until ‖z_e‖ has decayed to the tolerance r₀, as in the paper's transition phase
-(Sec. Generalization outside the decoder's manifold); r₀ defaults to the largest ‖z_e‖ of
-the demonstrations themselves. Its length is exact: ‖z_e(t)‖ = ‖z_e(0)‖ e^{−kt}.
+and the ambient velocity is their push-forward ẋ = J_Φ(u) u̇ (one forward-mode JVP). The
+sheet is the decoder's manifold (e ≡ 0) bent near the target so that it passes through x*
+(``latent.sheet``: skills trained since format 2; older files have e ≡ 0). On the decoder's
+manifold this is the paper's decoding ẋ = J_μ(z) ż (eq. velocity_map). Off the sheet, the
+gate s(r) = 1 for r ≤ r₀ and exp(−((r − r₀)/r₀)²) beyond holds the latent field back until
+‖w‖ has decayed to the tolerance r₀, as in the paper's transition phase (Sec.
+Generalization outside the decoder's manifold); r₀ defaults to the largest ‖w‖ of the
+demonstrations themselves. Its length is exact: ‖w(t)‖ = ‖w(0)‖ e^{−kt}.
 Nothing is projected: how far a state is from the manifold is reported
 (:meth:`LatentSkill.manifold_distance`, :meth:`LatentSkill.transition`).
 
@@ -33,6 +35,7 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.export.parity import relative_error
 from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.fields.integrate import rollout
+from ncds_drake.latent.sheet import TargetSheet, gated_chart_velocity
 from ncds_drake.latent.vae import LatentVAE, VAEConfig
 from ncds_drake.query.latent import LatentQuery
 from ncds_drake.safety.riemann import DecoderVariance
@@ -64,8 +67,9 @@ class LatentSkill(SkillBase, kind="latent"):
     """ẋ = J_Φ(u) u̇ of a latent NCDS, in the ambient dataset's units (see module docstring).
 
     ``latent`` is the latent field's skill (any kind ``train_skill`` makes, in latent
-    units); ``variance`` the decoder's σ(z) (``safety.riemann.DecoderVariance``), for the
-    pullback metric of safety regions.
+    units); ``transition`` holds k (``rate``), r₀ (``tolerance``) and, optionally, the target
+    sheet (``sheet``: ``latent.sheet.TargetSheet.to_dict``); ``variance`` the decoder's σ(z)
+    (``safety.riemann.DecoderVariance``), for the pullback metric of safety regions.
     """
 
     is_latent = True
@@ -78,6 +82,8 @@ class LatentSkill(SkillBase, kind="latent"):
         self.metadata = dict(metadata)
         self.transition_rate = positive(transition["rate"], "transition rate k")
         self.manifold_tolerance = positive(transition["tolerance"], "manifold tolerance r0")
+        self.sheet = None if transition.get("sheet") is None else \
+            TargetSheet.from_dict(transition["sheet"], vae.config.dim, vae.latent_dim)
         self.variance = variance
         self.compiled = None          # the AOTInductor query x ↦ [ẋ, u] (``compiled.CompiledQuery``), after ``compile()``
         self.compile_error = None     # the compiled query's largest relative deviation from eager float64
@@ -105,23 +111,28 @@ class LatentSkill(SkillBase, kind="latent"):
 
     def to(self, dtype: torch.dtype) -> "LatentSkill":
         return LatentSkill(copy.deepcopy(self.vae).to(dtype), self.latent.to(dtype), self.dataset, self.metadata,
-                           {"rate": self.transition_rate, "tolerance": self.manifold_tolerance}, self.variance)
+                           self.transition_parameters(), self.variance)
+
+    def transition_parameters(self) -> dict:
+        """k, r₀ and the target sheet, as the constructor takes them."""
+        return {"rate": self.transition_rate, "tolerance": self.manifold_tolerance,
+                **({"sheet": self.sheet.to_dict()} if self.sheet is not None else {})}
 
     # The dynamics in the chart and their push-forward.
-    def gate(self, r: torch.Tensor) -> torch.Tensor:
-        """s(r): 1 on the manifold's tolerance band r ≤ r₀, then a C¹ fall to 0."""
-        r0 = self.manifold_tolerance
-        return torch.where(r <= r0, torch.ones_like(r), torch.exp(-((r - r0) / r0) ** 2))
-
     def chart_velocity(self, u: torch.Tensor, z_dot: torch.Tensor | None = None) -> torch.Tensor:
-        """u̇ = [s(‖z_e‖) ż, −k z_e] for chart coordinates (B, D), with ż = f(z) unless given
-        (B, d) (e.g. the modulated f̂ of a safety region)."""
-        d = self.latent_dim
-        z, z_e = u[:, :d], u[:, d:]
-        s = self.gate(z_e.norm(dim=-1, keepdim=True))
+        """u̇ = [s(‖w‖) ż, ∂e/∂z s ż − k w] for chart coordinates (B, D)
+        (``latent.sheet.gated_chart_velocity``), with ż = f(z) unless given (B, d) (e.g. the
+        modulated f̂ of a safety region)."""
         if z_dot is None:
-            z_dot = self.latent_field(z.contiguous())
-        return torch.cat([s * z_dot, -self.transition_rate * z_e], dim=-1)
+            z_dot = self.latent_field(u[:, :self.latent_dim].contiguous())
+        return gated_chart_velocity(u, z_dot, self.latent_dim, self.transition_rate, self.manifold_tolerance,
+                                    self.sheet)
+
+    def sheet_offset(self, z: torch.Tensor) -> torch.Tensor:
+        """e(z) (B, D − d): zero without a target sheet."""
+        if self.sheet is None:
+            return torch.zeros(len(z), self.dim - self.latent_dim, dtype=z.dtype)
+        return self.sheet.offset(z)
 
     def inference_field(self):
         """z ↦ f(z) without a graph for a metric model (``MetricField.inference``: ψ(x*) cached,
@@ -213,7 +224,7 @@ class LatentSkill(SkillBase, kind="latent"):
         self.compile_error = self.compiled.info["parity"]
         return self
 
-    # Encoding, decoding, and the distance to the decoder's manifold.
+    # Encoding, decoding, and the distance to the sheet.
     def encode(self, x) -> np.ndarray:
         """The latent code z = Unpad(Φ⁻¹(x)): (d,) or (B, d)."""
         xt, single = self.states(x)
@@ -222,17 +233,21 @@ class LatentSkill(SkillBase, kind="latent"):
         return z[0] if single else z
 
     def decode(self, z) -> np.ndarray:
-        """μ(z) in the dataset's units: (D,) or (B, D)."""
+        """Φ(z, e(z)), the point of the sheet at z, in the dataset's units: (D,) or (B, D); the
+        decoder's mean μ(z) without a target sheet, and wherever ‖z − z*‖ ≫ h."""
         arr, single = as_states(z, self.latent_dim, "latent state")
         with torch.no_grad():
-            x = self.vae.decode(torch.from_numpy(arr).to(self.dtype)).numpy().astype(np.float64)
+            zt = torch.from_numpy(arr).to(self.dtype)
+            x = self.vae.chart(torch.cat([zt, self.sheet_offset(zt)], -1)).numpy().astype(np.float64)
         return x[0] if single else x
 
     def manifold_distance(self, x) -> np.ndarray:
-        """‖z_e‖ of Φ⁻¹(x): 0 on the decoder's manifold (flow units)."""
+        """‖w‖ = ‖z_e − e(z)‖ of Φ⁻¹(x): 0 on the sheet (flow units; ‖z_e‖, the distance to
+        the decoder's manifold, without a target sheet)."""
         xt, single = self.states(x)
         with torch.no_grad():
-            r = self.vae.encode(xt)[1].norm(dim=-1).numpy().astype(np.float64)
+            z, z_e = self.vae.encode(xt)
+            r = (z_e - self.sheet_offset(z)).norm(dim=-1).numpy().astype(np.float64)
         return r[0] if single else r
 
     def transition(self, x0) -> dict:
@@ -249,7 +264,7 @@ class LatentSkill(SkillBase, kind="latent"):
                 "vae_state": {k: v.detach().cpu().float() for k, v in self.vae.state_dict().items()},
                 "latent": self.latent.to_dict(), "dataset": tensors_of(self.dataset.to_arrays()),
                 "metadata": self.metadata,
-                "transition": {"rate": self.transition_rate, "tolerance": self.manifold_tolerance},
+                "transition": self.transition_parameters(),
                 **({"variance": self.variance.to_dict()} if self.variance is not None else {})}
 
     @classmethod

@@ -1,5 +1,6 @@
 """Training a latent skill (paper Algorithm Training): the VAE, the encoded demonstrations, the latent field."""
 
+import copy
 import time
 from dataclasses import asdict
 
@@ -8,6 +9,7 @@ import torch
 
 from ncds_drake.data.dataset import Dataset
 from ncds_drake.fields.config import FieldConfig, default_config
+from ncds_drake.latent.sheet import TargetSheet
 from ncds_drake.latent.vae import LatentVAE, VAEConfig, check_first_cover, fit_normalisation
 from ncds_drake.safety.riemann import fit_decoder_variance
 from ncds_drake.skills.latent import LatentSkill
@@ -49,9 +51,7 @@ def train_latent_skill(dataset: Dataset, latent_dim: int, model_config: FieldCon
     zs = latent_dataset(vae, dataset)
     mcfg = model_config or default_config(zs)
     latent = train_skill(zs, mcfg if mcfg.dim == latent_dim else FieldConfig(**{**asdict(mcfg), "dim": latent_dim}), cfg)
-    with torch.no_grad():
-        r = torch.cat([vae.encode(torch.as_tensor(p, dtype=torch.float32))[1].norm(dim=-1) for p in dataset.positions])
-    transition = {"rate": transition_rate or default_transition_rate(dataset), "tolerance": max(float(r.max()), 1e-6)}
+    transition = target_transition(vae, dataset, zs, transition_rate or default_transition_rate(dataset))
     metadata = {"dataset": dataset.name, "units": dataset.units, "kind": "latent", "latent_dim": latent_dim,
                 "vae_seconds": float(vae_history["seconds"]), "vae_epochs": int(vae_history["epochs"]),
                 "vae_final_loss": float(vae_history["best_loss"]),
@@ -80,6 +80,18 @@ def latent_dataset(vae: LatentVAE, dataset: Dataset) -> Dataset:
         z[-1] = target
     return Dataset(f"latent:{dataset.name}", positions, velocities, [t.copy() for t in dataset.times],
                    target, units="latent")
+
+
+def target_transition(vae: LatentVAE, dataset: Dataset, codes: Dataset, rate: float) -> dict:
+    """The transition of a latent skill: rate k, the target sheet through x* (``latent.sheet``,
+    width from the encoded demonstrations ``codes``) and r₀ = the largest ‖w‖ = ‖z_e − e(z)‖
+    of the demonstrations."""
+    sheet = TargetSheet.through_target(vae, dataset.target, np.concatenate(codes.positions))
+    with torch.no_grad():
+        x = torch.as_tensor(np.concatenate(dataset.positions), dtype=torch.float64)
+        z, z_e = copy.deepcopy(vae).double().encode(x)
+        r = (z_e - sheet.offset(z)).norm(dim=-1)
+    return {"rate": float(rate), "tolerance": max(float(r.max()), 1e-6), "sheet": sheet.to_dict()}
 
 
 def default_transition_rate(dataset: Dataset) -> float:
