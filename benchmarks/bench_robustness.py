@@ -604,7 +604,8 @@ def report(records: list, wall: float, quick: bool, out: Path | None) -> dict:
               "the JSON); from starts in the grown box the Angle field alone needs 2.1 s (median) to 3.3 s "
               "(95th percentile) to come within 5 mm, hence the column of what the field reaches. The latent "
               "skills' fields, too, need longer than 2 s from most starts (from every demo start they reach "
-              "their targets within the 10 s of `latent_sim.md`). \"Stopped\": a guard refused an input (a state inside an obstacle's margin, a command "
+              "their targets within the 10 s of `latent_sim.md`). \"Stopped\": a guard refused an input (a state "
+              "inside an obstacle's margin, a command "
               "beyond the arm's limits); with on_fault \"raise\" the run ended there and is judged up to then, with "
               "\"stop\" the guard sent its safe stop. How they stopped (runs): "
             + "; ".join(f"{n}: " + ", ".join(f"{k} ({c})" for k, c in r["stop_kinds"].items())
