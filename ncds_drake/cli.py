@@ -690,8 +690,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("name", help="regularisation, lasa-contraction, symmetry, accuracy, ablations or certified")
     x.add_argument("--seeds", type=int, default=1)
     x.add_argument("--backend", default="local", choices=["local", "ray"])
-    x.add_argument("--workers", type=int, default=1, help="local processes (default 1: torch uses all cores)")
-    x.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
+    x.add_argument("--workers", type=int, default=1, help="local processes, or the CPUs of a local Ray instance "
+                   "(default 1: torch uses all cores)")
+    x.add_argument("--address", help="Ray cluster address, e.g. auto or ray://HEAD:10001 (default: a local Ray "
+                   "instance of --workers CPUs)")
     x.add_argument("--out", help="output folder (default docs/results/NAME)")
     x.add_argument("--quick", action="store_true", help="a minutes-long smoke run with tiny networks")
     x.set_defaults(func=cmd_experiment)

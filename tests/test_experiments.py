@@ -36,8 +36,23 @@ def test_local_pool_runs_tasks_in_processes():
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install ray)")
-def test_ray_backend_runs_a_two_task_sweep():
-    assert run_tasks(abs, [-1, 2], backend="ray", progress=False) == [1, 2]
+def test_a_ray_sweep_gives_the_local_results(tmp_path):
+    """The quick regularisation sweep (4 trainings, seed 0) on a local Ray instance of 2 CPUs
+    and on the local pool of 2 processes: the same results, figure for figure, but run times."""
+    import ray
+
+    run_experiment("regularisation", tmp_path / "local", quick=True, backend="local", workers=2)
+    try:
+        run_experiment("regularisation", tmp_path / "ray", quick=True, backend="ray", workers=2)
+        assert ray.cluster_resources()["CPU"] == 2
+    finally:
+        ray.shutdown()
+
+    def figures(folder):
+        results = json.loads((tmp_path / folder / "results.json").read_text())
+        return [{k: v for k, v in r.items() if not k.endswith("seconds")} for r in results]
+    local, on_ray = figures("local"), figures("ray")
+    assert len(local) == 4 and on_ray == local
 
 
 def test_bad_input(tmp_path):

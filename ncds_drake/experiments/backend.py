@@ -68,14 +68,17 @@ def run_local(fn: Callable, tasks: list, workers: int, progress: bool = True, do
 
 
 def run_ray(fn: Callable, tasks: list, address: str | None = None, progress: bool = True,
-            done: Callable = _ignore) -> list:
-    """The same on Ray: ``ray.init(address)``, or a local Ray instance when no address is given."""
+            done: Callable = _ignore, workers: int = 1) -> list:
+    """The same on Ray: on the cluster at ``address`` (``ray.init(address)``; its own resources),
+    or, when no address is given, on a local Ray instance of ``workers`` CPUs, one task per CPU.
+    A Ray already initialised in this process is used as it is."""
     try:
         import ray
     except ImportError:
         raise NCDSError("the Ray backend needs Ray: pip install 'ncds-drake[ray]' (or pip install ray)") from None
     if not ray.is_initialized():
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        local = {} if address else {"num_cpus": max(1, int(workers)), "include_dashboard": False}
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, **local)
     remote = ray.remote(_apply)  # ray.remote needs a Python function; fn may be any callable
     refs = [remote.remote(fn, t) for t in tasks]
     index = {ref: i for i, ref in enumerate(refs)}
@@ -101,5 +104,5 @@ def run_tasks(fn: Callable, tasks: list, backend: str = "local", workers: int = 
     if backend == "local":
         return run_local(fn, tasks, workers, progress, done)
     if backend == "ray":
-        return run_ray(fn, tasks, address, progress, done)
+        return run_ray(fn, tasks, address, progress, done, workers)
     raise NCDSError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
