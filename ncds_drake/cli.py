@@ -377,7 +377,7 @@ def print_run(r: dict) -> None:
         print(f"  final error {r['final_joint_error_rad']:.4f} rad in joint space, {r['final_tcp_error_mm']:.2f} mm "
               f"at the TCP; TCP path vs demo (paper 'DTWD') {r['path_paper_dtwd_mm']:.1f} mm")
     if "manifold_distance_max" in r:
-        print(f"  distance to the decoder's manifold ‖z_e‖: up to {r['manifold_distance_max']:.3g}, "
+        print(f"  distance to the manifold the skill attracts to (‖z_e − e(z)‖): up to {r['manifold_distance_max']:.3g}, "
               f"final {r['manifold_distance_final']:.3g} (flow units)")
     if r.get("min_clearance_m") is not None:
         print(f"  minimum obstacle clearance {1e3 * r['min_clearance_m']:.1f} mm")

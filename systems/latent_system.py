@@ -24,8 +24,9 @@ class LatentSkillSystem(SkillSystem):
     ``state`` (D) is the measured ambient state. Each period it is encoded,
     u = Φ⁻¹(x) = [z, z_e], the latent field and the transition give u̇, and the decoded
     velocity ẋ (D) is held on ``velocity``. ``latent_state`` (d) is z, and
-    ``manifold_distance`` (1) is ‖z_e‖, the distance to the decoder's manifold in flow units:
-    a state far off the manifold is reported there, never projected. The query is the skill's
+    ``manifold_distance`` (1) is ‖w‖ = ‖z_e − e(z)‖, the distance to the sheet the transition
+    attracts to (the decoder's manifold bent through the target, ``latent.sheet``; ‖z_e‖
+    without one), in flow units: a state far off it is reported there, never projected. The query is the skill's
     ``fast_query``: float64 numpy, or with ``compile=True`` its AOTInductor package from the
     compile cache (``LatentSkill.compile``: compiled the first time on a machine, minutes;
     loaded after, about a second), both checked against the eager query in float64.
@@ -49,4 +50,4 @@ class LatentSkillSystem(SkillSystem):
     def query(self, context, x: np.ndarray) -> dict:
         v, u = self.skill.fast_query(x)
         d = self.skill.latent_dim
-        return {self._velocity: v[0], self._latent: u[0, :d], self._distance: [np.linalg.norm(u[0, d:])]}
+        return {self._velocity: v[0], self._latent: u[0, :d], self._distance: self.skill.sheet_distance(u)}

@@ -1,7 +1,8 @@
 """Riemannian safety regions as Drake systems (``ncds_drake.safety``, ``skills.modulated``).
 
 * ``ModulatedSkillSystem``: the modulated latent skill from the measured ambient state,
-  ẋ = J_Φ(u) [s(‖z_e‖) f̂(z; o); −k z_e], held between periodic updates (zero-order hold).
+  ẋ = J_Φ(u) [s(‖w‖) f̂(z; o); ∂e/∂z s f̂ − k w], w = z_e − e(z) (``latent.sheet``), held between
+  periodic updates (zero-order hold).
   What ``skill_system`` gives for a ``ModulatedSkill``.
 * ``RiemannianModulationSystem``: the latent modulation f̂ = G_M(z) f alone, a direct
   feedthrough from (z, f, obstacle centres) to (f̂, [S_D, S_O]). The composable piece.
@@ -47,7 +48,7 @@ class ModulatedSkillSystem(SkillSystem):
     to the obstacles' motion (``SafetyField.modulate``). Each period the state is encoded,
     u = Φ⁻¹(x) = [z, z_e], the latent field is modulated at z by the guards for these
     centres and the result pushed forward; ``velocity`` (D) holds ẋ, ``latent_state`` (d) z,
-    ``safety`` (2) [S_D, S_O] at z and ``manifold_distance`` (1) ‖z_e‖. The query is the
+    ``safety`` (2) [S_D, S_O] at z and ``manifold_distance`` (1) ‖w‖. The query is the
     skill's ``fast_query``: float64 numpy, or with ``compile=True`` the AOTInductor package of
     the whole modulated query from the compile cache (``ModulatedSkill.compile``; the centres
     are its input, so a moving obstacle never recompiles), both checked against eager float64.
@@ -79,7 +80,8 @@ class ModulatedSkillSystem(SkillSystem):
         velocities = moving.Eval(context) if moving.HasValue(context) else None
         v, u, S = self.skill.fast_query(x, self._obstacles.Eval(context), velocities)
         d = self.skill.latent_dim
-        return {self._velocity: v[0], self._latent: u[0, :d], self._safety: S[0], self._distance: [np.linalg.norm(u[0, d:])]}
+        return {self._velocity: v[0], self._latent: u[0, :d], self._safety: S[0],
+                self._distance: self.skill.skill.sheet_distance(u)}
 
 
 class RiemannianModulationSystem(LeafSystem):

@@ -102,3 +102,36 @@ def test_a_saved_sheet_loads_back_and_a_bad_one_is_refused(skill, tmp_path):
         TargetSheet(skill.sheet.z_star, skill.sheet.e_star, 0.0)
     with pytest.raises(NCDSError, match="keys z_star, e_star, width"):
         TargetSheet.from_dict({"z_star": [0.0, 0.0]}, 4, 2)
+
+
+def test_the_chart_distance_is_the_manifold_distance(skill):
+    """``sheet_distance`` of the chart coordinates (what the Drake systems report) is
+    ``manifold_distance`` of the state."""
+    x = np.concatenate([p[::40] for p in skill.dataset.positions])
+    _, u = skill.fast_query(x)
+    assert np.allclose(skill.sheet_distance(u), skill.manifold_distance(x), rtol=1e-9, atol=1e-12)
+
+
+def test_with_moving_obstacles_the_state_still_returns_to_the_sheet_at_rate_k(pose_modulated):
+    """The obstacles' pace w is added to ż outside the gate; the sheet's term follows it, so
+    ẇ_e = d/dt (z_e − e(z)) = −k w_e still, eager and numpy alike."""
+    modulated = pose_modulated.to(torch.float64)
+    sk = modulated.skill
+    d = sk.latent_dim
+    x = np.concatenate([p[len(p) // 3::12] for p in sk.dataset.positions])
+    x = torch.from_numpy(x + np.random.default_rng(3).normal(0, 0.005, x.shape))
+    centres = modulated.field.centres()
+    o_dot = np.array([[0.3, -0.2, 0.1]])
+
+    def w_of(u):
+        return u[:, d:] - sk.sheet.offset(u[:, :d])
+    for v in (modulated.query(x, centres, o_dot)[0].detach(),
+              torch.from_numpy(modulated.fast_query(x.numpy(), centres, o_dot)[0])):
+        u, u_dot = torch.func.jvp(sk.chart_coordinates, (x,), (v,))
+        w_dot = torch.func.jvp(w_of, (u,), (u_dot,))[1]
+        scale = float(w_of(u).detach().abs().max()) * sk.transition_rate
+        assert torch.allclose(w_dot, -sk.transition_rate * w_of(u), rtol=0, atol=1e-7 * scale)
+    pace = modulated.field.modulate_relative(u[:, :d].contiguous(), sk.latent_field(u[:, :d].contiguous()),
+                                             centres, o_dot)[1].detach()
+    # without the sheet's term for the pace, ẇ_e would be off by this: 100× the tolerance above
+    assert float(sk.sheet.rate(u[:, :d], pace).abs().max()) > 1e-5 * scale

@@ -13,7 +13,7 @@ field ẋ(x) (B, D) → (B, D), in the dataset's units, in a form that traces in
   elimination written out (:func:`solve`);
 - ``potential``: ∇φ by forward mode (one JVP per coordinate), ∇φ(x*) a constant;
 - ``ncds`` with Gauss–Legendre quadrature, ``mlp`` and ``node``: the model's own forward;
-- a latent skill: u = Φ⁻¹(x), u̇ = [s(‖z_e‖) f(z), −k z_e], ẋ = J_Φ(u) u̇ by one JVP, as
+- a latent skill: u = Φ⁻¹(x), u̇ = [s(‖w‖) f(z), ∂e/∂z s f − k w] (``latent.sheet``), ẋ = J_Φ(u) u̇ by one JVP, as
   ``LatentSkill.field``, with the latent field in one of the forms above.
 
 Anything else (adaptive ``odeint`` line integrals, conditions, safety modulation) has no

@@ -194,5 +194,7 @@ class SafetyQuery:
         z = np.ascontiguousarray(u[:, :self.d])
         f_rel, w, S = self.modulate(z, q.latent(z), centres, velocities)
         u_dot = q.chart_velocity(u, f_rel)
-        u_dot[:, :self.d] += w
+        u_dot[:, :self.d] += w                 # the obstacles' pace, outside the gate
+        if q.sheet is not None:                # and the sheet follows it: ẇ_e = −k w_e still
+            u_dot[:, self.d:] += q.sheet.rate_np(z, w)
         return q.push_forward(saved, u_dot), u, S

@@ -241,6 +241,13 @@ class LatentSkill(SkillBase, kind="latent"):
             x = self.vae.chart(torch.cat([zt, self.sheet_offset(zt)], -1)).numpy().astype(np.float64)
         return x[0] if single else x
 
+    def sheet_distance(self, u: np.ndarray) -> np.ndarray:
+        """‖w‖ = ‖z_e − e(z)‖ (B,) of chart coordinates u (B, D) in float64 numpy (what
+        ``fast_query`` returns): 0 on the sheet, in flow units."""
+        d = self.latent_dim
+        w = u[:, d:] if self.sheet is None else u[:, d:] - self.sheet.offset_np(u[:, :d])
+        return np.sqrt((w * w).sum(-1))
+
     def manifold_distance(self, x) -> np.ndarray:
         """‖w‖ = ‖z_e − e(z)‖ of Φ⁻¹(x): 0 on the sheet (flow units; ‖z_e‖, the distance to
         the decoder's manifold, without a target sheet)."""
@@ -251,8 +258,8 @@ class LatentSkill(SkillBase, kind="latent"):
         return r[0] if single else r
 
     def transition(self, x0) -> dict:
-        """The transition phase from x0: how far off the manifold it starts, and how long
-        the latent field is held back (until ‖z_e‖ = r₀; exact, since ż_e = −k z_e)."""
+        """The transition phase from x0: how far off the sheet it starts, and how long the
+        latent field is held back (until ‖w‖ = r₀; exact, since ẇ = −k w)."""
         r = float(np.max(np.atleast_1d(self.manifold_distance(x0))))
         seconds = max(0.0, math.log(r / self.manifold_tolerance) / self.transition_rate) if r > 0 else 0.0
         return {"manifold_distance": r, "tolerance": self.manifold_tolerance,

@@ -3,8 +3,8 @@
 It wraps a :class:`~ncds_drake.skills.latent.LatentSkill` and a
 :class:`~ncds_drake.safety.field.SafetyField`: in the chart u = [z, z_e],
 
-    ż = s(‖z_e‖) f̂(z; o) + w,   f̂ = G_O (G_D f − w + β g)   (eq. modulation_riemannian),
-    ż_e = −k z_e,               ẋ = J_Φ(u) u̇,
+    ż = s(‖w_e‖) f̂(z; o) + w,   f̂ = G_O (G_D f − w + β g)   (eq. modulation_riemannian),
+    ẇ_e = −k w_e,               ẋ = J_Φ(u) u̇,   w_e = z_e − e(z) (the target sheet, ``latent.sheet``),
 
 so the decoded motion stays on the demonstrations' region and out of the obstacles. Its
 condition is the obstacle centres o (K, P) in the skill's position coordinates (``None``:
@@ -153,7 +153,9 @@ class ModulatedSkill(SkillBase, kind="modulated"):
         z = u[:, :sk.latent_dim].contiguous()
         f_rel, w, S = self.field.modulate_relative(z, sk.latent_field(z), condition, velocities)
         u_dot = sk.chart_velocity(u, f_rel)
-        u_dot = torch.cat([u_dot[:, :sk.latent_dim] + w.to(u_dot.dtype), u_dot[:, sk.latent_dim:]], -1)
+        w = w.to(u_dot.dtype)              # the obstacles' pace, outside the gate; the sheet follows it
+        z_e_dot = u_dot[:, sk.latent_dim:] if sk.sheet is None else u_dot[:, sk.latent_dim:] + sk.sheet.rate(z, w)
+        u_dot = torch.cat([u_dot[:, :sk.latent_dim] + w, z_e_dot], -1)
         return sk.push_forward(u, u_dot), u, S
 
     def field_at(self, condition, batch: int) -> Field:
