@@ -16,8 +16,9 @@ The 2-D row also has its compiled query (`compile: true`): the default model's f
 native library (`Skill.compile`, ``compiled.native``), built into a fresh cache and loaded
 again, timed through `skill.velocity`.
 
-`--compiled` also builds the AOTInductor package of `pose.skill`'s query into a fresh cache
-(minutes) and loads it a second time, as a second `simulate` with `compile: true` does: the
+`--compiled` also times every latent and modulated row's AOTInductor query (`compile: true`),
+each built into a fresh cache, and builds `pose.skill`'s query into a fresh cache and loads it
+a second time, as a second `simulate` with `compile: true` does: the
 start-up a compile cache saves, and the compiled query's time.
 Run alone: python benchmarks/bench_query.py [--compiled] [--repeats N]
 """
@@ -103,6 +104,22 @@ def native_row(skill, repeats: int) -> dict:
     return row
 
 
+def compiled_row(skill, repeats: int) -> dict:
+    """A latent or modulated skill's AOTInductor query (``compile: true``) built into a fresh
+    cache: the build time, one query through ``fast_query``, parity against eager float64."""
+    from ncds_drake.compiled import Cache
+
+    x = np.ascontiguousarray(skill.dataset.positions[0][len(skill.dataset.positions[0]) // 3][None])
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        skill.compile(cache=Cache(Path(folder)))
+        build = time.perf_counter() - start
+        row = {"compile_seconds": build, "compiled_ms": per_call_ms(lambda: skill.fast_query(x), repeats),
+               "compiled_error": fast_error(skill)}
+    skill.compiled = None
+    return row
+
+
 def compiled_start_up(repeats: int) -> dict:
     """pose.skill's AOTInductor query: built into a fresh cache, then loaded from it."""
     from ncds_drake.compiled import Cache, compile_query
@@ -131,7 +148,8 @@ def verdict(name: str, ms: float) -> str:
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeats", type=int, default=300, help="calls per timing (default 300)")
-    p.add_argument("--compiled", action="store_true", help="also build and reload pose.skill's AOTInductor query")
+    p.add_argument("--compiled", action="store_true", help="also compile every latent and modulated row (AOTInductor), "
+                   "and build and reload pose.skill's query")
     a = p.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -139,6 +157,8 @@ def main():
         rows.append(measure(name, skill, a.repeats))
         if name == "angle.skill":
             rows[-1].update(native_row(skill, 10 * a.repeats))
+        elif a.compiled:
+            rows[-1].update(compiled_row(skill, a.repeats))
     body = table(["skill", "kind", "D", "eager torch query [ms] (before)", "numpy float64 query [ms] (default)",
                   "compiled query [ms] (`compile: true`)", "speed-up", "target", "vs eager float64 (relative)"],
                  [[r["skill"], r["kind"], r["dim"], f"{r['eager_ms']:.3f}", f"{r['fast_ms']:.3f}",
@@ -156,6 +176,11 @@ def main():
              f"{native['native_build_seconds']:.1f} s into an empty cache, loaded from it in "
              f"{native['native_load_seconds']:.2f} s with its parity check), called through `skill.velocity` "
              "(input checks included). The speed-up and the target take the faster path.")
+    if a.compiled:
+        body += (" With `--compiled` every latent and modulated row also has its AOTInductor query, built into "
+                 "an empty cache (" + ", ".join(f"{r['skill']} {r['compile_seconds']:.0f} s" for r in rows
+                                                if "compile_seconds" in r)
+                 + ") and called through `fast_query`.")
     raw = {"rows": rows}
     if a.compiled:
         c = compiled_start_up(a.repeats)
