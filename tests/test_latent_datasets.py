@@ -52,7 +52,7 @@ def test_rotation_vectors_outside_the_first_cover_are_refused():
 
 def test_full_pose_scenario_with_a_latent_skill(pose_latent, eager):
     result = simulate(eager("full_pose"), pose_latent, 1.5)
-    assert result["kind"] == "latent" and result["field_rate_hz"] == 25.0
+    assert result["kind"] == "latent" and result["field_rate_hz"] == 100.0
     states = np.array(result["states"])
     assert np.all(np.isfinite(states)) and np.isfinite(result["real_time_factor"])
     d = np.linalg.norm(states - pose_latent.target, axis=1)
@@ -62,7 +62,7 @@ def test_full_pose_scenario_with_a_latent_skill(pose_latent, eager):
 
 def test_joint_space_scenario_with_a_latent_skill(panda_latent, eager):
     result = simulate(eager("joint_space"), panda_latent, 1.5)
-    assert result["kind"] == "latent" and result["field_rate_hz"] == 50.0
+    assert result["kind"] == "latent" and result["field_rate_hz"] == 100.0
     error = np.array(result["joint_error"])
     assert np.all(np.isfinite(result["joint_path"])) and error[-1] < error[0]
     assert np.isfinite(result["manifold_distance_max"])
