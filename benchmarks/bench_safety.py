@@ -258,7 +258,7 @@ def timing_case(label: str, skill, repeats: int, eager_repeats: int) -> dict:
         z = u[:, :d]
         fz = skill.latent_field(z)
         f_hat, _ = field.modulate(z, fz)
-        u_dot = torch.cat([f_hat, -skill.transition_rate * u[:, d:]], dim=-1)
+        u_dot = skill.chart_velocity(u, f_hat)
         out["parts_ms"] = {
             "encode Φ⁻¹(x)": per_call_ms(lambda: inverse(xt), repeats),
             "latent field f(z)": per_call_ms(lambda: skill.latent_field(z), repeats),
