@@ -2,7 +2,16 @@
 real-time factor, against the issue's targets (10 s of each, without Meshcat):
 
 - real-time factor ≥ 1.5 in every scenario, ≥ 3 in draw_lasa;
-- everything but the field ≤ 0.35 s per simulated second (profiled, same run).
+- everything but the field ≤ 0.35 s per simulated second (profiled, same run);
+- and, reported beside it, the real-time factor of a third run drawn in Meshcat and
+  recorded for the replay.
+
+The bundled scenarios run as they are (``compile: auto``): a plain skill from its native
+library, a latent or modulated skill from its AOTInductor package where the compile cache
+holds one (``compile: true`` builds it, minutes once per machine), else, as a conditional
+skill always, from its numpy query. The rows named "numpy" run the latent scenarios again
+with ``compile: false``, what a machine without those packages runs. The "field query"
+column says which query ran.
 
 Method. Before the Diagram is built, the calc callbacks of our Python LeafSystems (the
 methods their ports, cache entries and events call) are wrapped with perf_counter
@@ -53,6 +62,9 @@ SCENARIOS = {
     "safety_region": ("safety_region", "reach.skill", {}),
     "vision_grasp": ("vision_grasp", "vision_grasp.skill", {}),
     "vision_grasp_live": ("vision_grasp", "vision_grasp.skill", {"hold": "live"}),
+    "full_pose numpy": ("full_pose", "pose.skill", {"compile": False}),
+    "joint_space numpy": ("joint_space", "panda_v.skill", {"compile": False}),
+    "safety_region numpy": ("safety_region", "reach.skill", {"compile": False}),
 }
 #: row label → (module, class, methods) of the Python callbacks timed; a class or method
 #: that a tree lacks is skipped
@@ -135,7 +147,7 @@ def patch(acc: Accumulators) -> list:
 def scenario_of(label: str, compile: bool):
     from ncds_drake.systems import load_scenario
     name, _, change = SCENARIOS[label]
-    sc = dataclasses.replace(load_scenario(name), compile=compile and load_scenario(name).compile)
+    sc = dataclasses.replace(load_scenario(name), compile=compile and change.get("compile", load_scenario(name).compile))
     if "hold" in change:
         sc = dataclasses.replace(sc, vision=dataclasses.replace(sc.vision, hold=change["hold"]))
     return sc
@@ -217,6 +229,25 @@ def behaviour(result: dict) -> dict:
     return out
 
 
+def query_kind(skill) -> str:
+    """How the run's skill (the chain's) was queried: numpy, its native library (a plain skill)
+    or its AOTInductor package."""
+    if getattr(skill, "compiled", None) is None:
+        return "numpy"
+    return "native" if skill.kind == "plain" else "AOTInductor"
+
+
+def meshcat_factor(sc, skill, duration: float) -> float:
+    """The real-time factor of one more run, drawn in a Meshcat (served on a free port) and
+    recorded for the replay at 32 frames per second, as ``simulate --html`` runs it."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    from ncds_drake.systems.stations.simulate import advance, build_run
+    viewer = Meshcat(MeshcatParams(port=0))
+    _, wall = advance(build_run(sc, skill, viewer), duration)
+    return duration / wall
+
+
 def measure(label: str, duration: float, compile: bool) -> dict:
     """Profile one scenario in this process (both runs): seconds per simulated second by row."""
     import ncds_drake
@@ -237,22 +268,26 @@ def measure(label: str, duration: float, compile: bool) -> dict:
     finally:
         for cls, method, fn in undo:
             setattr(cls, method, fn)
+    rtf_meshcat = None
     if error is None:
         plain = build_run(sc, skill)
         plain_context, plain_wall = advance(plain, duration)
         result = results.measure(plain, plain_context, duration, plain_wall)
         rtf, measured = result["real_time_factor"], behaviour(result)
+        rtf_meshcat = meshcat_factor(sc, skill, duration)
     else:    # the same run again would stop at the same place: the factor is the profiled run's
         rtf, measured = reached / wall, {"error": error}
     per = 1.0 / reached
+    query = query_kind(run.chain.skill)
     rows = {name: acc.seconds.get(name, 0.0) * per for name in TIMED}
     calls = sum(n for name, n in acc.calls.items())
     overhead = calls * wrapper_cost(acc) * per
     rows.update({"plant step": plant_step, "loggers": loggers, "profiler overhead": overhead})
     rows["framework"] = wall * per - sum(rows.values())
     non_field = sum(v for k, v in rows.items() if k not in FIELD and k != "profiler overhead")
-    return {"scenario": label, "code": str(Path(ncds_drake.__file__).parent), "duration": reached, "error": error,
-            "real_time_factor": rtf, "profiled_wall_per_second": wall * per,
+    return {"scenario": label, "query": query, "code": str(Path(ncds_drake.__file__).parent), "duration": reached,
+            "error": error,
+            "real_time_factor": rtf, "real_time_factor_meshcat": rtf_meshcat, "profiled_wall_per_second": wall * per,
             "seconds_per_simulated_second": rows, "non_field": non_field,
             "field": sum(rows[k] for k in FIELD), "calls_per_simulated_second": {k: v * per for k, v in acc.calls.items()},
             "behaviour": measured}
@@ -301,12 +336,15 @@ def verdict(ok: bool) -> str:
 
 def profile_table(measured: list) -> str:
     from _common import table
-    header = ["scenario", "real-time factor", "target"] + ROWS + ["field", "everything but the field", "≤ 0.35"]
+    header = ["scenario", "field query", "real-time factor", "target", "with Meshcat recording"] + ROWS + [
+        "field", "everything but the field", "≤ 0.35"]
     rows = []
     for m in measured:
         target = 3.0 if m["scenario"] == "draw_lasa" else 1.5
         s = m["seconds_per_simulated_second"]
-        rows.append([m["scenario"], f"{m['real_time_factor']:.2f}", f"≥ {target:g}: {verdict(m['real_time_factor'] >= target)}"]
+        rows.append([m["scenario"], m.get("query", "—"), f"{m['real_time_factor']:.2f}",
+                     f"≥ {target:g}: {verdict(m['real_time_factor'] >= target)}",
+                     "—" if m.get("real_time_factor_meshcat") is None else f"{m['real_time_factor_meshcat']:.2f}"]
                     + [f"{s[r]:.3f}" for r in ROWS] + [f"{m['field']:.3f}", f"**{m['non_field']:.3f}**",
                                                         verdict(m["non_field"] <= 0.35)])
     stopped = [f"- {m['scenario']}: {m['error']} (profiled up to there)" for m in measured if m.get("error")]
@@ -336,12 +374,15 @@ def main():
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds per scenario (default 10)")
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
     p.add_argument("--baseline", help="also profile this code (a git revision or a checkout's directory) and compare")
-    p.add_argument("--no-compile", action="store_true", help="leave latent queries eager (a quick check)")
+    p.add_argument("--no-compile", action="store_true",
+                   help="every query in numpy (compile: false), and no separate 'numpy' rows (a quick check)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
         return worker(a)
+    if a.no_compile:
+        a.scenarios = [label for label in a.scenarios if "compile" not in SCENARIOS[label][2]]
     import torch
     from _common import write_report
     torch.set_num_threads(1)     # as in the workers (the report's machine line says so)
@@ -355,7 +396,8 @@ def main():
                 before += run_worker([label], a, folder, package)
             after += run_worker([label], a, folder, None)
     body = (profile_table(after) + f"\n\nSeconds per simulated second ({a.duration:g} s of each scenario, plant "
-            "1 kHz, fields at the scenarios' rates, no Meshcat, one torch thread). The field is the skills' "
+            "1 kHz, fields at the scenarios' rates, no Meshcat but in the column that says so, one torch "
+            "thread). The field is the skills' "
             "updates and the planar modulation; the camera renders when the skill reads its image (once with "
             "`hold: first`, at the field rate with `live`). Method: the script's docstring.")
     raw = {"profile": [{k: v for k, v in m.items() if k != "behaviour"} for m in after]}

@@ -330,6 +330,8 @@ def cmd_simulate(a) -> int:
     scenario = load_scenario(a.scenario)
     if a.on_fault:
         scenario = dataclasses.replace(scenario, on_fault=a.on_fault)
+    if a.compile:
+        scenario = dataclasses.replace(scenario, compile={"true": True, "false": False}.get(a.compile, a.compile))
     vision_options = {k: v for k, v in (("position", a.position), ("seed", a.seed), ("hold", a.hold)) if v is not None}
     if scenario.vision is not None and vision_options:
         scenario = dataclasses.replace(scenario, vision=dataclasses.replace(scenario.vision, **vision_options))
@@ -660,6 +662,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a NaN, inf or over-limit input: end the run with the error (raise), or send the safe stop "
                         "(zero velocity, the arm braked to rest) and report when (stop); default: the scenario's "
                         "on_fault (stop with hardware: lcm, else raise)")
+    s.add_argument("--compile", choices=["auto", "true", "false"],
+                   help="how the skill's query runs (default: the scenario's, auto): auto, a plain default skill's "
+                        "native library and a latent skill's AOTInductor package if the compile cache holds one; "
+                        "true, also build that package (minutes, once per machine; a latent query 3-4x faster); false, "
+                        "numpy everywhere")
     s.add_argument("--html", help="write a standalone Meshcat replay here")
     s.add_argument("--json", help="write the results (TCP path, errors, clearance, real-time factor)")
     s.add_argument("--meshcat", action="store_true", help="serve Meshcat while simulating")

@@ -35,20 +35,28 @@ limit (Franka stops on a joint velocity beyond its limit). NaN or inf on any inp
 twist beyond twice those limits, raises ``RuntimeError`` naming the port, or with
 ``on_fault="stop"`` sends the safe stop and sets ``fault`` (``ncds_drake.systems.fault``).
 
+Everything after Drake's kinematics (J, M, the gravity forces, X_WE) runs in the native
+library of ``impedance_native`` (``impedance_law.cpp``) once it has matched ``numpy_tau``, the
+same law in numpy, on ``PARITY_STATES`` states; ``native=False`` keeps numpy, and where no C++
+compiler builds the library the numpy law runs and the log says so once.
+
 The mass matrix used for Λ and J̄ is the arm block of the plant's (it includes the
 reflected rotor inertia of the drives and treats the PD-held fingers as locked). Near a
 singularity the eigenvalues of Λ⁻¹ are floored at 1e-9 of the largest (Λ stays bounded;
 the effort limits then cap the torque); there Λ and D come from Λ⁻¹'s own eigenvalues.
 """
 
+import logging
 from dataclasses import dataclass, fields
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 from scipy.linalg import lapack
 
+from ncds_drake.errors import NCDSError
+from ncds_drake.systems import impedance_native
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
 from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE, TorqueCommandSystem, index_of
 
@@ -100,6 +108,11 @@ class ImpedanceGains:
 CARTESIAN_SPEED_LIMIT = np.repeat([2.5, 1.7], 3)
 FLOOR = 1e-9   # eigenvalues of Λ⁻¹ below FLOOR · the largest are raised to it
 JOINT_DAMPING = 1e-4   # δ of the damped least-norm joint velocity [m², rad²]
+PARITY = 1e-9         # the native law's largest relative difference from the numpy law
+PARITY_STATES = 16    # states the native law is checked on before a controller uses it
+
+log = logging.getLogger(__name__)
+_WARNED = False       # the numpy fallback is reported once per process
 
 
 def _symmetric_sqrt(A: np.ndarray) -> np.ndarray:
@@ -142,7 +155,7 @@ class CartesianImpedanceController(TorqueCommandSystem):
     """
 
     def __init__(self, plant, frame_name: str = TCP_FRAME, gains: ImpedanceGains = ImpedanceGains(),
-                 q_nominal=HOME_Q, on_fault: str = "raise"):
+                 q_nominal=HOME_Q, on_fault: str = "raise", native: bool | None = None):
         super().__init__()
         if not plant.is_finalized():
             raise ValueError("CartesianImpedanceController needs a finalized plant")
@@ -168,7 +181,6 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
         self._joint_speed_limit = plant.GetVelocityUpperLimits()[self._arm_v]
         self._joint_speed_scale = 1.0 / self._joint_speed_limit
-        self._joint_damping = JOINT_DAMPING * np.eye(6)
 
         q_nominal = np.asarray(q_nominal, dtype=float).ravel()
         if q_nominal.size not in (len(arm), len(arm) + len(fingers)) or not np.all(np.isfinite(q_nominal)):
@@ -177,6 +189,8 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._q_nominal_arm = q_nominal[:len(arm)].copy()
         self._q_nominal_fingers = (q_nominal[len(arm):].copy() if q_nominal.size > len(arm)
                                    else np.zeros(len(fingers)))
+        self._pd_gain, self._pd_offset, self._driven = self._joint_pd(gains)
+        self._arm_x_v = index_of(self._nq + np.arange(self._nv)[self._arm_v])   # the arm's q̇ within x
 
         self._k = gains.task_stiffness                       # K's diagonal
         self._springs = (bool(np.any(self._k[:3] > 0)), bool(np.any(self._k[3:] > 0)))
@@ -196,10 +210,88 @@ class CartesianImpedanceController(TorqueCommandSystem):
         self._velocity_port = self.DeclareVectorInputPort("desired_velocity", 6)
         self._declare_command(plant, self._state_port, self._velocity_port, [self._pose_port], "impedance command",
                               on_fault, CARTESIAN_SPEED_LIMIT)
+        self._law = self._native_law(native)
+
+    @property
+    def native(self) -> bool:
+        """Whether the law runs in the native library (``impedance_native``) or in numpy."""
+        return self._law is not None
+
+    def _native_law(self, native: bool | None):
+        """The checked native law, or None for the numpy one: ``native=None`` takes the library
+        when it builds and agrees with the numpy law on the parity states (else one warning),
+        ``True`` requires it (NCDSError), ``False`` never loads it."""
+        if native is not None and not isinstance(native, bool):
+            raise NCDSError(f"native must be True, False or None, got {native!r}")
+        if native is False:
+            return None
+        try:
+            if not isinstance(self._arm_v, slice):
+                raise NCDSError("the native law needs the arm's velocities contiguous in the plant's")
+            path, info = impedance_native.library_path()
+            gains = self._gains
+            params = np.concatenate([self._k, np.sqrt(gains.damping_design_stiffness), gains.damping_design_stiffness,
+                                     [self._two_zeta, gains.damping_ratio, FLOOR, self._S2_min, self._S2_max,
+                                      JOINT_DAMPING, JOINT_SPEED_SHARE], self._joint_speed_scale])
+            law = impedance_native.NativeLaw(path, params, (self._nq, self._nv, self._arm_v.start), self._pd_gain,
+                                             self._pd_offset, self._driven, info)
+            error = self._law_error(law)
+            if not error <= PARITY:
+                impedance_native.discard(path)
+                raise NCDSError(f"the native impedance law differs from the numpy law by {error:.3g} (relative)")
+            law.info["parity"] = error
+            return law
+        except (NCDSError, OSError) as exc:
+            if native:
+                raise NCDSError(f"{type(self).__name__}(native=True): {exc}") from None
+            global _WARNED
+            if not _WARNED:
+                log.warning("the Cartesian impedance controller runs its numpy law (about 0.1 ms more per step): %s",
+                            exc)
+                _WARNED = True
+            return None
+
+    def _law_error(self, law) -> float:
+        """max |τ_native − τ_numpy| / max(1, max |τ_numpy|) (and inf where a flag differs) on
+        ``PARITY_STATES`` states within the joint limits, one of them singular (the floored route)."""
+        plant, rng = self._plant, np.random.default_rng(0)
+        lo, hi = plant.GetPositionLowerLimits()[self._arm_q], plant.GetPositionUpperLimits()[self._arm_q]
+        worst = 0.0
+        for trial in range(PARITY_STATES):
+            q = plant.GetDefaultPositions()      # other bodies (a free one's quaternion) as the plant has them
+            q[self._arm_q] = 0.0 if trial == 0 else rng.uniform(lo, hi)
+            x = np.concatenate([q, rng.normal(0.0, 0.5, self._nv)])
+            X_des = RigidTransform(RotationMatrix(RollPitchYaw(rng.uniform(-np.pi, np.pi, 3))),
+                                   rng.normal([0.4, 0.0, 0.4], 0.2))
+            V_des = rng.normal(0.0, 0.5, 6)
+            expected, scaled, _ = self.numpy_tau(x, X_des, V_des)
+            tau, native_scaled, _ = self._native_tau(law, x, X_des, V_des)
+            if scaled != native_scaled:
+                return float("inf")
+            worst = max(worst, float(np.max(np.abs(tau - expected))) / max(1.0, float(np.max(np.abs(expected)))))
+        return worst
 
     @property
     def gains(self) -> ImpedanceGains:
         return self._gains
+
+    def _joint_pd(self, gains: ImpedanceGains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(G, c, m) with G x + c = [τ₀ on the arm's rows; the fingers' PD on theirs], τ₀ = K_n (q_nom − q) − D_n q̇
+        and the fingers' K_f (q_nom − q) − D_f q̇, every other row 0; m is 1 on the arm's and
+        fingers' rows (those that get gravity compensation), 0 on others."""
+        rows = {name: np.arange(size)[index] for name, size, index in (
+            ("arm_q", self._nq, self._arm_q), ("arm_v", self._nv, self._arm_v),
+            ("finger_q", self._nq, self._finger_q), ("finger_v", self._nv, self._finger_v))}
+        G, c, m = np.zeros((self._nv, self._nq + self._nv)), np.zeros(self._nv), np.zeros(self._nv)
+        for part, stiffness, damping, q_nominal in (
+                ("arm", gains.null_stiffness, gains.null_damping, self._q_nominal_arm),
+                ("finger", gains.finger_stiffness, gains.finger_damping, self._q_nominal_fingers)):
+            v_rows = rows[f"{part}_v"]
+            G[v_rows, rows[f"{part}_q"]] = -stiffness
+            G[v_rows, self._nq + v_rows] = -damping
+            c[v_rows] = stiffness * q_nominal
+            m[v_rows] = 1.0
+        return G, c, m
 
     def _spring(self, X_WE_des: RigidTransform) -> np.ndarray:
         """K e, e = [log(R_des R_WEᵀ); p_des − p_WE]; an axis group without stiffness is 0 (its
@@ -224,46 +316,65 @@ class CartesianImpedanceController(TorqueCommandSystem):
         mu, Q, info = lapack.dsyev(Lambda_inv * self._SS, 1, 1)
         if info != 0:
             raise RuntimeError(f"{type(self).__name__}: the eigendecomposition of Λ⁻¹ failed (LAPACK info {info})")
-        null = np.dot(Minv_JT.T, tau0)
-        if mu[0] / self._S2_max < FLOOR * max(mu[-1] / self._S2_min, 1e-12):
+        null = np.dot(tau0, Minv_JT)
+        mu_min, mu_max = mu[[0, -1]].tolist()
+        if mu_min / self._S2_max < FLOOR * max(mu_max / self._S2_min, 1e-12):
             Lambda, D = floored_inertia_and_damping(Lambda_inv, self._K_damping, self._gains.damping_ratio)
             return np.dot(D, V_err) - np.dot(Lambda, null)
-        SQ_T = (Q * self._S_rows).T
-        w = self._two_zeta / np.sqrt(mu) * np.dot(SQ_T, V_err) - np.dot(SQ_T, null) / mu
-        return np.dot(SQ_T.T, w)
+        SQ = Q * self._S_rows
+        inverse = 1.0 / mu
+        w = self._two_zeta * np.sqrt(inverse) * np.dot(V_err, SQ) - inverse * np.dot(null, SQ)
+        return np.dot(SQ, w)
 
     def joint_speed_ratio(self, J_WE: np.ndarray, V_WE_des: np.ndarray) -> float:
         """max_i |q̇_i| / q̇_max,i of the least-norm joint velocity q̇ = Jᵀ(J Jᵀ + δI)⁻¹ V_des that
         realizes the desired twist (δ = ``JOINT_DAMPING``: bounded near a singularity)."""
-        _, y, info = lapack.dposv(np.dot(J_WE, J_WE.T) + self._joint_damping, V_WE_des)   # Cholesky: SPD
+        JJT = np.dot(J_WE, J_WE.T)
+        JJT.flat[::7] += JOINT_DAMPING
+        _, y, info = lapack.dposv(JJT, V_WE_des)   # Cholesky: SPD
         if info != 0:
             raise RuntimeError(f"{type(self).__name__}: J Jᵀ + δI is not positive definite (LAPACK info {info})")
-        return float(np.max(np.abs(np.dot(J_WE.T, y)) * self._joint_speed_scale))
+        return float((np.abs(np.dot(y, J_WE)) * self._joint_speed_scale).max())
 
     def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
-        plant, ctx, gains = self._plant, self._plant_context, self._gains
         X_WE_des = self._pose_port.Eval(context)
+        if self._law is not None:
+            return self._native_tau(self._law, x, X_WE_des, V_WE_des)
+        return self.numpy_tau(x, X_WE_des, V_WE_des)
 
+    def _native_tau(self, law, x: np.ndarray, X_WE_des: RigidTransform, V_WE_des: np.ndarray):
+        """The law through ``impedance_native``: Drake's kinematics here, the rest in the library."""
+        plant, ctx = self._plant, self._plant_context
         plant.SetPositionsAndVelocities(ctx, x)
-        q, v = x[:self._nq], x[self._nq:]
-        J_WE = np.ascontiguousarray(plant.CalcJacobianSpatialVelocity(
-            ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world, self._world)[:, self._arm_v])
+        J = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world,
+                                              self._world)
+        X_WE = plant.CalcRelativeTransform(ctx, self._world, self._frame_E)
+        tau, scaled, _ = law(J, plant.CalcMassMatrix(ctx), plant.CalcGravityGeneralizedForces(ctx), x,
+                             X_WE.GetAsMatrix34(), X_WE_des.GetAsMatrix34(), V_WE_des)
+        return tau, scaled, False
+
+    def numpy_tau(self, x: np.ndarray, X_WE_des: RigidTransform, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """The law in numpy (the reference of the native library): (τ, scaled to the joints'
+        limits, False)."""
+        plant, ctx = self._plant, self._plant_context
+        plant.SetPositionsAndVelocities(ctx, x)
+        J_WE = plant.CalcJacobianSpatialVelocity(
+            ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world, self._world)[:, self._arm_v]
         ratio = self.joint_speed_ratio(J_WE, V_WE_des) / JOINT_SPEED_SHARE
         if ratio > 1.0:                   # the joints would need more than their share of the limits
             V_WE_des = V_WE_des / ratio
         M = plant.CalcMassMatrix(ctx)[self._arm_vv]
-        tau_g = -plant.CalcGravityGeneralizedForces(ctx)
-        v_arm = v[self._arm_v]
 
         # Λ⁻¹ = J M⁻¹ Jᵀ; with J̄ = M⁻¹ Jᵀ Λ the null-space term is (I − Jᵀ J̄ᵀ) τ₀ = τ₀ − Jᵀ Λ (M⁻¹Jᵀ)ᵀ τ₀.
-        *_, Minv_JT, info = lapack.dgesv(M, J_WE.T)      # LU, as numpy's solve
+        _, Minv_JT, info = lapack.dposv(M, J_WE.T)      # Cholesky: M is SPD
         if info != 0:
-            raise RuntimeError(f"{type(self).__name__}: the arm's mass matrix is singular (LAPACK info {info})")
-        tau0 = gains.null_stiffness * (self._q_nominal_arm - q[self._arm_q]) - gains.null_damping * v_arm
-        F = self._spring(X_WE_des) + self._damping_and_null_force(J_WE, Minv_JT, V_WE_des - np.dot(J_WE, v_arm), tau0)
-
-        tau = np.zeros(self._nv)
-        tau[self._arm_v] = np.dot(J_WE.T, F) + tau0 + tau_g[self._arm_v]
-        tau[self._finger_v] = self.finger_torque(q, v, tau_g, self._finger_q, self._finger_v, self._q_nominal_fingers,
-                                                 gains.finger_stiffness, gains.finger_damping)
+            raise RuntimeError(f"{type(self).__name__}: the arm's mass matrix is not positive definite "
+                               f"(LAPACK info {info})")
+        # The joint PDs in one product: [τ₀ on the arm; the fingers' PD], τ₀ = K_n (q_nom − q) − D_n q̇.
+        tau = np.dot(self._pd_gain, x) + self._pd_offset
+        tau0 = tau[self._arm_v]
+        V_err = V_WE_des - np.dot(J_WE, x[self._arm_x_v])
+        F = self._spring(X_WE_des) + self._damping_and_null_force(J_WE, Minv_JT, V_err, tau0)
+        tau -= self._driven * plant.CalcGravityGeneralizedForces(ctx)     # + τ_g = −(gravity forces), arm and fingers
+        tau[self._arm_v] += np.dot(F, J_WE)
         return tau, ratio > 1.0, False

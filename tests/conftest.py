@@ -105,6 +105,18 @@ def bundled():
 
 
 @pytest.fixture(scope="session")
+def panda_plant():
+    """A finalized plant holding the bundled Panda alone (discrete, 1 kHz)."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from ncds_drake.systems.stations.panda import add_panda
+    plant = MultibodyPlant(1e-3)
+    add_panda(plant)
+    plant.Finalize()
+    return plant
+
+
+@pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(0)
 

@@ -65,11 +65,8 @@ def reference_tau(plant, x, X_WE_des, V_WE_des, gains: ImpedanceGains, q_nominal
 
 
 @pytest.fixture(scope="module")
-def plant():
-    p = MultibodyPlant(1e-3)
-    add_panda(p)
-    p.Finalize()
-    return p
+def plant(panda_plant):
+    return panda_plant
 
 
 def torque(controller, x, X_WE_des, V_WE_des):
@@ -95,12 +92,20 @@ def random_targets(rng):
     return RigidTransform(RollPitchYaw(rng.normal(0, 1, 3)), rng.normal([0.4, 0, 0.4], 0.2)), rng.normal(0, 0.3, 6)
 
 
+def controller_of(plant, native: bool, **kwargs) -> CartesianImpedanceController:
+    """A controller whose law runs in numpy (native=False) or in the native library (True)."""
+    controller = CartesianImpedanceController(plant, native=native, **kwargs)
+    assert controller.native == native
+    return controller
+
+
+@pytest.mark.parametrize("native", [False, True], ids=["numpy", "native"])
 @pytest.mark.parametrize("name", list(GAINS))
-def test_controller_equals_the_reference_law_on_random_states(plant, name):
+def test_controller_equals_the_reference_law_on_random_states(plant, name, native):
     """Anywhere in the joint limits, at any speed: equal to rounding (the reference law's own
     change under a 1e-15 relative change of the state is of the same size)."""
     gains, rng = GAINS[name], np.random.default_rng(7)
-    controller = CartesianImpedanceController(plant, gains=gains)
+    controller = controller_of(plant, native, gains=gains)
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     limits = controller._effort_limit
     for _ in range(60):
@@ -114,11 +119,12 @@ def test_controller_equals_the_reference_law_on_random_states(plant, name):
         assert saturated == float(np.any(np.abs(expected) > limits))
 
 
+@pytest.mark.parametrize("native", [False, True], ids=["numpy", "native"])
 @pytest.mark.parametrize("name", list(GAINS))
-def test_controller_equals_the_reference_law_where_the_scenarios_run(plant, name):
+def test_controller_equals_the_reference_law_where_the_scenarios_run(plant, name, native):
     """Near the postures the scenarios hold, at their speeds: within 1e-10 N·m."""
     gains, rng = GAINS[name], np.random.default_rng(3)
-    controller = CartesianImpedanceController(plant, gains=gains)
+    controller = controller_of(plant, native, gains=gains)
     for _ in range(40):
         x = np.concatenate([HOME_Q + np.r_[rng.uniform(-0.4, 0.4, 7), 0.0, 0.0], np.r_[rng.normal(0, 0.2, 7), 0, 0]])
         X_des, V_des = random_targets(rng)
@@ -127,26 +133,33 @@ def test_controller_equals_the_reference_law_where_the_scenarios_run(plant, name
                                    rtol=0, atol=1e-10)
 
 
-def test_at_a_singularity_the_floored_route_gives_the_reference(plant, monkeypatch):
+@pytest.mark.parametrize("native", [False, True], ids=["numpy", "native"])
+def test_at_a_singularity_the_floored_route_gives_the_reference(plant, monkeypatch, native):
     """Arm straight up (q = 0: joints 1, 3, 5, 7 share an axis): Λ⁻¹ is singular, its
     eigenvalues are floored, and the controller takes the reference's own route there."""
     calls = []
     floored = controller_module.floored_inertia_and_damping
     monkeypatch.setattr(controller_module, "floored_inertia_and_damping",
                         lambda *args: calls.append(1) or floored(*args))
-    controller = CartesianImpedanceController(plant)
+    controller = controller_of(plant, native)
+    calls.clear()                         # (the native law's parity check at construction takes it too)
+
+    def took_the_floor():
+        return controller._law.floored if native else bool(calls)
+
     x = np.concatenate([np.zeros(9), np.r_[0.1 * np.ones(7), 0.0, 0.0]])
     X_des, V_des = random_targets(np.random.default_rng(1))
     tau, _, _ = torque(controller, x, X_des, V_des)
-    assert calls                          # the floor was reached
+    assert took_the_floor()
     expected = reference_tau(plant, x, X_des, joint_scaled(controller, plant, x, V_des), ImpedanceGains())
     assert np.max(np.abs(tau - expected)) <= 1e-10 * max(1.0, np.max(np.abs(expected)))
     calls.clear()
     torque(controller, np.concatenate([HOME_Q, np.zeros(9)]), X_des, V_des)
-    assert calls == []                    # away from it, one eigendecomposition
+    assert not took_the_floor()           # away from it, one eigendecomposition
 
 
-def test_a_free_body_before_the_panda_scatters_its_indices():
+@pytest.mark.parametrize("native", [False, True], ids=["numpy", "native"])
+def test_a_free_body_before_the_panda_scatters_its_indices(native):
     """The arm's velocities need not start at 0 (a free body parsed first): the controller
     then indexes with arrays, not slices, and still gives the reference law."""
     plant = MultibodyPlant(1e-3)
@@ -155,7 +168,7 @@ def test_a_free_body_before_the_panda_scatters_its_indices():
     parser.AddModels(url="package://ncds_drake_models/scene/obstacles/sphere.sdf")
     add_panda(plant, parser)
     plant.Finalize()
-    controller = CartesianImpedanceController(plant)
+    controller = controller_of(plant, native)
     assert isinstance(controller._arm_v, slice)       # the Panda's own joints are still contiguous
     context = plant.CreateDefaultContext()
     panda = plant.GetModelInstanceByName("panda")

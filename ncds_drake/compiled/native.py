@@ -27,8 +27,14 @@ from ncds_drake.export.source import check_exportable, compiler, source_text
 
 SUFFIX = ".so"
 WRAPPER = """#include "field.hpp"
-extern "C" int ncds_velocity(const double* x, double* xdot) { return ncds_drake_field::Velocity(x, xdot) ? 0 : 1; }
+extern "C" __attribute__((visibility("default"))) int ncds_velocity(const double* x, double* xdot) {
+  return ncds_drake_field::Velocity(x, xdot) ? 0 : 1;
+}
 """
+# Hidden visibility: every library keeps its own weights. The header's inline constants would
+# otherwise be GNU unique symbols, which the dynamic linker binds to the first library loaded
+# with them, so a second skill's library would run the first skill's weights.
+FLAGS = ("-std=c++17", "-O3", "-march=native", "-shared", "-fPIC", "-fvisibility=hidden")
 
 
 class NativeQuery:
@@ -56,8 +62,8 @@ def build(skill, folder: Path) -> Path:
     (folder / "field.hpp").write_text(source_text(skill, "field.hpp"))
     (folder / "wrapper.cpp").write_text(WRAPPER)
     library = folder / f"field{SUFFIX}"
-    run = subprocess.run([compiler(), "-std=c++17", "-O3", "-march=native", "-shared", "-fPIC",
-                          str(folder / "wrapper.cpp"), "-o", str(library)], capture_output=True, text=True, timeout=600)
+    run = subprocess.run([compiler(), *FLAGS, str(folder / "wrapper.cpp"), "-o", str(library)], capture_output=True,
+                         text=True, timeout=600)
     if run.returncode != 0:
         raise NCDSError(f"building the skill's native query failed: {run.stderr.strip()[:300]}; run without compiling")
     return library
@@ -75,7 +81,7 @@ def native_query(skill, *, tolerance: float = TOLERANCE, cache: Cache | None = N
                         f"the default; this is a {skill.kind} skill ({model}): run it without compiling "
                         "(compile: false)") from None
     cache = Cache() if cache is None else cache
-    key = entry_key("plain-native", skill.payload())
+    key = entry_key("plain-native", {"skill": skill.payload(), "flags": list(FLAGS)})
     x = inputs(skill)
     reference = eager_reference(skill, x)[0]
     found = cache.lookup(key, SUFFIX)

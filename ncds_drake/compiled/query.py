@@ -94,6 +94,16 @@ def load_package(path: Path):
     return torch._inductor.aoti_load_package(str(path), run_single_threaded=True).loader
 
 
+def is_cached(skill, cache: Cache | None = None) -> bool:
+    """Whether the compile cache holds a package for ``skill``'s query (loading it still checks
+    it); False for a skill whose query has no compiled form."""
+    try:
+        query_module(skill)
+    except NCDSError:
+        return False
+    return (Cache() if cache is None else cache).lookup(entry_key(f"{skill.kind}-query", content(skill))) is not None
+
+
 def compile_query(skill, *, tolerance: float = TOLERANCE, cache: Cache | None = None,
                   progress: bool = False) -> CompiledQuery:
     """The skill's compiled query (module docstring), from the cache when it holds a good one.

@@ -154,7 +154,7 @@ inline bool Velocity(const double* x, double* xdot) {
 
 def source_text(skill: SkillBase, name: str) -> str:
     """The header for ``skill`` (checked by ``check_exportable``)."""
-    field = MetricCoupling(skill.model.to(torch.float64)).double()
+    field = MetricCoupling(skill.to(torch.float64).model).double()     # a float64 copy: the skill stays as it is
     steps = list(field.steps)
     k, m = steps[0].k, steps[0].m
     first = steps[0]

@@ -18,12 +18,15 @@ Every guarding system is built with the scenario's ``fault_mode`` (``ncds_drake.
 with "stop" their ``fault`` outputs are in ``Chain.ports`` as ``fault:NAME``.
 """
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.primitives import AffineSystem
 
+from ncds_drake.compiled import is_cached
 from ncds_drake.errors import NCDSError
+from ncds_drake.export.source import check_exportable
 from ncds_drake.safety.field import SafetyConfig, SafetyField
 from ncds_drake.safety.modulation import Cylinder, check_free
 from ncds_drake.safety.riemann import GaussianObstacle, fit_decoder_variance
@@ -49,6 +52,9 @@ DRAWING_GAINS = ImpedanceGains(translational_stiffness=(0.0, 0.0, 300.0), dampin
 # few tens of milliseconds.
 POSE_GAINS = ImpedanceGains(translational_stiffness=(0.0, 0.0, 0.0), rotational_stiffness=(0.0, 0.0, 0.0),
                             damping_reference_translational=3000.0, damping_reference_rotational=300.0)
+
+log = logging.getLogger(__name__)
+_WARNED = False          # the numpy fallback of compile: auto is said once per process
 
 
 @dataclass
@@ -77,6 +83,36 @@ def safety_skill(station: Station, skill) -> ModulatedSkill:
     return ModulatedSkill(SafetyField(skill, obstacles, config, variance=variance))
 
 
+def compiled_query(setting, skill, moving_obstacles: bool = False) -> bool:
+    """Whether ``skill``'s query runs compiled under the scenario's ``compile`` (Scenario).
+    With "auto": a plain skill on the default model whose native library builds (about a
+    second, once per machine; where no compiler builds it, the numpy query, said once), and a
+    latent or modulated skill whose AOTInductor package is already in the compile cache (one
+    takes minutes to build: ``compile: true`` builds it; a modulated skill among moving
+    obstacles keeps numpy, the compiled query has no obstacle velocities)."""
+    if setting is not True and setting != "auto":
+        return False
+    if setting is True:
+        return skill.is_latent or skill.kind == "plain"
+    if skill.kind in ("latent", "modulated"):
+        return not (skill.kind == "modulated" and moving_obstacles) and is_cached(skill)
+    if skill.kind != "plain" or getattr(skill, "compiled", None) is not None:
+        return skill.kind == "plain"
+    try:
+        check_exportable(skill)
+    except NCDSError:
+        return False                     # another model: its numpy query is the only one
+    try:
+        skill.compile()
+    except NCDSError as exc:
+        global _WARNED
+        if not _WARNED:
+            log.warning("the skill's field runs its numpy query (compile: auto): %s", exc)
+            _WARNED = True
+        return False
+    return True
+
+
 def field_rate(scenario, skill) -> float:
     return scenario.latent_field_rate if skill.is_latent else scenario.field_rate
 
@@ -86,9 +122,9 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
     ``station`` (its diagram already in ``builder``); returns the :class:`Chain`."""
     sc, sp, st = station.scenario, station.scenario.space, station.diagram
     plant_state, tcp_pose = st.GetOutputPort("plant_state"), st.GetOutputPort("tcp_pose")
-    compile = sc.compile and (skill.is_latent or skill.kind == "plain")
     if isinstance(sp, Pose) and sp.obstacles:
         skill = safety_skill(station, skill)
+    compile = compiled_query(sc.compile, skill, st.HasOutputPort("obstacle_velocities"))
     chain = Chain(skill)
     add = lambda name, system: chain.systems.setdefault(name, builder.AddNamedSystem(name, system))  # noqa: E731
     if isinstance(sp, Planar):

@@ -160,10 +160,12 @@ class Scenario:
     time_step: float = 1e-3           # plant step: 1 kHz
     field_rate: float = 200.0         # update rate of a plain or conditional skill [Hz]
     latent_field_rate: float = 100.0  # update rate of a latent or modulated skill [Hz]
-    # A latent skill's query: False, the float64 numpy query (no start-up); True, its AOTInductor
-    # package from the compile cache (minutes the first time on a machine, then seconds to load);
-    # for a plain default skill its native library (seconds the first time, from the cache after).
-    compile: bool = False
+    # How the skill's query runs. "auto": a plain skill on the default model from its native
+    # library (built in about a second the first time on a machine, then from the compile cache;
+    # the numpy query where no C++ compiler builds it), every other skill's float64 numpy query.
+    # True: also a latent or modulated skill's AOTInductor package (minutes the first time on a
+    # machine, then seconds to load); a failed build is an error. False: numpy everywhere.
+    compile: Union[bool, str] = "auto"
     start_demo: int = 0               # start at this demonstration's first sample …
     start_offset: list[float] = field(default_factory=list)   # … plus this (skill units; empty: none)
     space: Union[Planar, Pose, Joint] = field(default_factory=Planar)
@@ -248,6 +250,8 @@ def check_scenario(s: Scenario) -> None:
         for name in ("position", "swap_position"):
             if not 0 <= getattr(v, name) <= 2:
                 raise NCDSError(f"scenario {s.name!r}: vision.{name} must be 0, 1 or 2, got {getattr(v, name)}")
+    if not (s.compile is True or s.compile is False or s.compile == "auto"):
+        raise NCDSError(f"scenario {s.name!r}: compile must be true, false or 'auto', got {s.compile!r}")
     if s.on_fault not in ("auto", "raise", "stop"):
         raise NCDSError(f"scenario {s.name!r}: on_fault must be 'auto', 'raise' or 'stop', got {s.on_fault!r}")
     check_lcm(s)
