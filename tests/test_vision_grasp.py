@@ -102,6 +102,23 @@ def test_vision_grasp_runs_and_heads_for_the_right_object(grasp, position):
     assert d[-1] < min(others)
 
 
+def test_the_station_camera_sees_what_the_snapshot_scene_renders(grasp):
+    """The camera renders its own scene (``add_camera_scene``), posed from the simulated
+    plant: pixel for pixel the image of the one-plant snapshot scene the skill was trained
+    on, at the start and moved postures; the simulated plant's SceneGraph holds no renderer."""
+    from ncds_drake.systems import build_station
+    from ncds_drake.systems.stations.vision_scene import RENDERER
+    station = build_station(vision(1.0, position=1, seed=2), grasp)
+    assert not station.scene_graph.HasRenderer(RENDERER)
+    context = station.diagram.CreateDefaultContext()
+    plant_context = station.plant.GetMyMutableContextFromRoot(context)
+    rng = np.random.default_rng(4)
+    for q in (station.q0, station.q0 + np.r_[rng.normal(0, 0.3, 7), 0.02, 0.02]):
+        station.plant.SetPositions(plant_context, q)
+        image = station.diagram.GetOutputPort("camera_image").Eval(context).data[:, :, :3]
+        np.testing.assert_array_equal(image, render_snapshot(station.variation, q))
+
+
 def test_live_condition_follows_a_moved_object(grasp):
     """The image swapped mid-run for one of position 2: a live skill turns to it, a skill
     conditioned on the first image keeps going to position 0."""

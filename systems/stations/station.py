@@ -43,6 +43,7 @@ from ncds_drake.systems.stations.vision_scene import (
     OBJECT_POSITIONS_W,
     SceneVariation,
     add_camera,
+    add_camera_scene,
     add_soft_object,
     render_snapshot,
     sample_variation,
@@ -82,6 +83,7 @@ class Station:
     variation: SceneVariation | None = None          # the vision scene
     swap: tuple | None = None                        # (time, SceneVariation seen from then on)
     meshcat: object = None
+    camera_plant: object = None                      # the vision scene's posed copy (add_camera_scene)
 
 
 def solve_start(plant, X_WE: RigidTransform, q_guess=HOME_Q, tolerance: float = 1e-4) -> np.ndarray:
@@ -304,9 +306,10 @@ def build_station(scenario, skill, meshcat=None) -> Station:
         push = builder.AddNamedSystem("push", PushSource(plant, scenario.push.body, scenario.push.force,
                                                          scenario.push.start, scenario.push.duration))
         builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
-    swap = None
+    swap = camera_plant = None
     if variation is not None:
-        camera = add_camera(builder, scene_graph, variation)      # renders when the skill reads it
+        camera_scene, camera_plant = add_camera_scene(builder, plant, variation)
+        camera = add_camera(builder, camera_scene, variation)     # renders when the skill reads it
         image = camera.color_image_output_port()
         if vision.swap_time > 0:
             moved = sample_variation(rng, vision.swap_position)
@@ -323,7 +326,7 @@ def build_station(scenario, skill, meshcat=None) -> Station:
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram, plant, scene_graph, scenario, skill_map, x_start, start_demo, q0, cylinders, spheres,
-                   variation, swap, meshcat)
+                   variation, swap, meshcat, camera_plant)
 
 
 def object_positions_W(station: Station) -> np.ndarray:

@@ -27,12 +27,14 @@ from pydrake.geometry import (
     RenderCameraCore,
     RenderEngineVtkParams,
     Rgba,
+    SceneGraph,
     Sphere,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import CameraInfo, RgbdSensor, RgbdSensorDiscrete
 
 from ncds_drake.errors import NCDSError
@@ -180,6 +182,31 @@ def add_camera(builder, scene_graph, variation: SceneVariation | None = None, si
     builder.AddNamedSystem("camera", sensor)
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     return sensor
+
+
+def add_camera_scene(builder, plant, variation: SceneVariation):
+    """The camera's own SceneGraph: the bundled Panda, the table and the variation's object
+    in a second, never simulated plant, posed from ``plant``'s state output (which must hold
+    the same models) by ``MultibodyPositionToGeometryPose``. Returns (scene graph, that plant).
+
+    Why not the simulated plant's SceneGraph: its contact query at every step updates the
+    poses of every render engine registered there (about 0.1 ms a step with VTK), while this
+    one is posed only when the camera renders."""
+    scene_graph = builder.AddNamedSystem("camera_scene_graph", SceneGraph())
+    posed = MultibodyPlant(0.0)
+    posed.RegisterAsSourceForSceneGraph(scene_graph)
+    parser = Parser(posed)
+    add_panda(posed, parser)
+    add_table(posed, parser)
+    add_soft_object(posed, variation)
+    posed.Finalize()
+    if posed.num_multibody_states() != plant.num_multibody_states():
+        raise NCDSError(f"the camera's scene poses the Panda and table alone ({posed.num_multibody_states()} states), "
+                        f"the simulated plant has {plant.num_multibody_states()}")
+    poses = builder.AddNamedSystem("camera_scene_poses", MultibodyPositionToGeometryPose(posed, True))
+    builder.Connect(plant.get_state_output_port(), poses.get_input_port())
+    builder.Connect(poses.get_output_port(), scene_graph.get_source_pose_port(posed.get_source_id()))
+    return scene_graph, posed
 
 
 @dataclass
