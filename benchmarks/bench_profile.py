@@ -23,7 +23,8 @@ with the torque the controller gave there), the loggers by publishing each once 
 end state. The camera renders inside the skill's read of its condition, timed there. What
 is left of the run's wall time is the framework (the Simulator's event handling, the
 plumbing between ports). The wrappers' own cost is calibrated and shown on its own row. The
-real-time factor comes from a second, unwrapped run through ``simulate``'s own ``advance``.
+real-time factor is the median of ``--repeats`` (3) more, unwrapped runs through
+``simulate``'s own ``advance`` (one run on this VM varies by ±20%; every run's is in the JSON).
 
 ``--baseline REV`` (a git revision, or a checkout's directory) runs the same measurement on
 that code, scenario by scenario interleaved with this tree's, and compares both the times
@@ -248,7 +249,7 @@ def meshcat_factor(sc, skill, duration: float) -> float:
     return duration / wall
 
 
-def measure(label: str, duration: float, compile: bool) -> dict:
+def measure(label: str, duration: float, compile: bool, repeats: int = 3) -> dict:
     """Profile one scenario in this process (both runs): seconds per simulated second by row."""
     import ncds_drake
     from ncds_drake.skills import load_skill
@@ -269,11 +270,15 @@ def measure(label: str, duration: float, compile: bool) -> dict:
         for cls, method, fn in undo:
             setattr(cls, method, fn)
     rtf_meshcat = None
+    factors = []
     if error is None:
         plain = build_run(sc, skill)
         plain_context, plain_wall = advance(plain, duration)
         result = results.measure(plain, plain_context, duration, plain_wall)
-        rtf, measured = result["real_time_factor"], behaviour(result)
+        measured = behaviour(result)
+        factors = [result["real_time_factor"]] + [duration / advance(build_run(sc, skill), duration)[1]
+                                                  for _ in range(repeats - 1)]
+        rtf = float(np.median(factors))
         rtf_meshcat = meshcat_factor(sc, skill, duration)
     else:    # the same run again would stop at the same place: the factor is the profiled run's
         rtf, measured = reached / wall, {"error": error}
@@ -287,7 +292,8 @@ def measure(label: str, duration: float, compile: bool) -> dict:
     non_field = sum(v for k, v in rows.items() if k not in FIELD and k != "profiler overhead")
     return {"scenario": label, "query": query, "code": str(Path(ncds_drake.__file__).parent), "duration": reached,
             "error": error,
-            "real_time_factor": rtf, "real_time_factor_meshcat": rtf_meshcat, "profiled_wall_per_second": wall * per,
+            "real_time_factor": rtf, "real_time_factors": factors, "real_time_factor_meshcat": rtf_meshcat,
+            "profiled_wall_per_second": wall * per,
             "seconds_per_simulated_second": rows, "non_field": non_field,
             "field": sum(rows[k] for k in FIELD), "calls_per_simulated_second": {k: v * per for k, v in acc.calls.items()},
             "behaviour": measured}
@@ -296,7 +302,7 @@ def measure(label: str, duration: float, compile: bool) -> dict:
 def worker(a) -> None:
     import torch
     torch.set_num_threads(1)
-    out = [measure(label, a.duration, not a.no_compile) for label in a.scenarios]
+    out = [measure(label, a.duration, not a.no_compile, a.repeats) for label in a.scenarios]
     Path(a.out).write_text(json.dumps(out))
 
 
@@ -325,7 +331,8 @@ def run_worker(labels, a, folder: Path, package: Path | None) -> list:
     if package is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(package), env.get("PYTHONPATH", "")])
     command = [sys.executable, str(Path(__file__).resolve()), "--worker", "--out", str(out), "--duration",
-               str(a.duration), "--scenarios", *labels] + (["--no-compile"] if a.no_compile else [])
+               str(a.duration), "--repeats", str(a.repeats), "--scenarios", *labels] + (
+                   ["--no-compile"] if a.no_compile else [])
     subprocess.run(command, check=True, env=env, cwd=Path(__file__).resolve().parent)
     return json.loads(out.read_text())
 
@@ -372,6 +379,8 @@ def comparison(before: list, after: list) -> str:
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds per scenario (default 10)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="unprofiled runs per scenario; the real-time factor is their median (default 3)")
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
     p.add_argument("--baseline", help="also profile this code (a git revision or a checkout's directory) and compare")
     p.add_argument("--no-compile", action="store_true",
@@ -399,7 +408,8 @@ def main():
             "1 kHz, fields at the scenarios' rates, no Meshcat but in the column that says so, one torch "
             "thread). The field is the skills' "
             "updates and the planar modulation; the camera renders when the skill reads its image (once with "
-            "`hold: first`, at the field rate with `live`). Method: the script's docstring.")
+            f"`hold: first`, at the field rate with `live`). The real-time factor is the median of {a.repeats} "
+            "unprofiled runs, the Meshcat one a single run. Method: the script's docstring.")
     raw = {"profile": [{k: v for k, v in m.items() if k != "behaviour"} for m in after]}
     if package is not None:
         body += (f"\n\n## Against `{a.baseline}`\n\nEach scenario ran in a fresh process, the baseline's first, "
