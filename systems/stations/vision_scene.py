@@ -8,7 +8,9 @@ positions, a camera captures an image of the scene") in Drake:
   ``OBJECT_POSITIONS_W``, shifted and turned a little by a :class:`SceneVariation`;
 * the camera is fixed in front of the table, looking back at the objects from above at
   about 45°, so the robot (behind the objects, at the world origin) never hides them;
-* images come from ``RenderEngineVtk`` (headless), lit by the variation's lights.
+* images come from ``RenderEngineVtk`` (headless), lit by the variation's lights; in a
+  station the camera renders its own SceneGraph, a posed copy of the scene
+  (:func:`add_camera_scene`), so the simulated plant's steps never update the renderer.
 
 Drake camera frame C: +z forward, +x right, +y down.
 """
