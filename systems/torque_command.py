@@ -1,8 +1,6 @@
 """What the Panda's torque controllers share: the finger PD, effort-limit clipping that is
 never silent (a ``saturated`` output), and the safe stop on a bad input (``fault``)."""
 
-import math
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -68,8 +66,6 @@ class TorqueCommandSystem(LeafSystem):
         ports = [state_port, velocity_port, *ports]
         self._checked_ports = [(port, FAULT_FACTOR * self.velocity_limit if port is velocity_port else None)
                                for port in ports]
-        self._other_ports = ports[2:]
-        self._fault_speed = FAULT_FACTOR / share   # |v_des| beyond FAULT_FACTOR × the limits, in shares
         nu = plant.num_actuated_dofs()
         inputs = {self.input_port_ticket(port.get_index()) for port in ports}
         self._command = self.DeclareCacheEntry(
@@ -130,36 +126,22 @@ class TorqueCommandSystem(LeafSystem):
         tau[self._finger_v] = tau_g[self._finger_v] - self._gains.finger_damping * v[self._finger_v]
         return tau
 
-    def _inputs_fine(self, context, x: np.ndarray, speed: float) -> bool:
-        """The cheap test that no input is bad: finite sums (one reduction each; NaN, inf or an
-        overflow fails it) and the desired velocity's ``speed`` (max |v_des| / its share of the
-        limits; NaN fails) within ``FAULT_FACTOR`` × the limits. Only a failed test needs
-        ``_input_problem``'s port-by-port account."""
-        if not (speed <= self._fault_speed and math.isfinite(x.sum())):
-            return False
-        for port in self._other_ports:
-            value = port.Eval(context)
-            if not math.isfinite((value.GetAsMatrix4() if isinstance(value, RigidTransform) else value).sum()):
-                return False
-        return True
-
     def _CalcCommand(self, context, value):
         x = self._state_port_checked.Eval(context)
-        v_des = self._velocity_port_checked.Eval(context)
-        speed = np.abs(v_des) / self._scaled_limit
-        ratio = float(speed.max())
-        problem = None if self._inputs_fine(context, x, ratio) else self._input_problem(context)
+        problem = self._input_problem(context)
         if problem is not None and self.on_fault == "raise":
             raise fault_error(self, context, problem)
         limited = at_effort = False
         if problem is None:
+            v_des = self._velocity_port_checked.Eval(context)
+            ratio = float((np.abs(v_des) / self._scaled_limit).max())
             limited = ratio > 1.0
             tau, scaled, at_effort = self._tau(context, x, v_des / ratio if limited else v_des)
             limited = limited or scaled
         else:
             tau = self._stop_tau(x)
         u = tau[self._actuated] if self._actuated is not None else self._B.T @ tau
-        u_clipped = np.minimum(np.maximum(u, self._lower_limit), self._effort_limit)
+        u_clipped = u.clip(self._lower_limit, self._effort_limit)
         value.set_value((u_clipped, at_effort or bool((u_clipped != u).any()), limited, problem is not None))
 
     def _CalcTorque(self, context, output: BasicVector):
