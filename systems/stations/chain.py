@@ -90,14 +90,14 @@ def compiled_query(setting, skill, moving_obstacles: bool = False) -> bool:
     latent or modulated skill whose AOTInductor package is already in the compile cache (one
     takes minutes to build: ``compile: true`` builds it; a modulated skill among moving
     obstacles keeps numpy, the compiled query has no obstacle velocities)."""
-    if setting != "auto":                # True or False (check_scenario refuses anything else)
-        return setting is True and (skill.is_latent or skill.kind == "plain")
+    if setting is not True and setting != "auto":
+        return False
+    if setting is True:
+        return skill.is_latent or skill.kind == "plain"
     if skill.kind in ("latent", "modulated"):
         return not (skill.kind == "modulated" and moving_obstacles) and is_cached(skill)
-    if skill.kind != "plain":
-        return False
-    if skill.compiled is not None:
-        return True
+    if skill.kind != "plain" or getattr(skill, "compiled", None) is not None:
+        return skill.kind == "plain"
     try:
         check_exportable(skill)
     except NCDSError:
