@@ -11,7 +11,8 @@ Writes docs/benchmarks/conditional.md and docs/results/conditional/ (figures, re
    (another seed; target ≥ 98 %).
 4. vision_grasp: 10 randomised runs per position (object pose, colour, light, start).
 5. The image loop: render + encode + field per period, and the scenario's real-time factor
-   with the camera rendered and encoded every period (target ≥ 30 Hz).
+   with the camera rendered and encoded once a frame (30 Hz) and the field at 100 Hz
+   (target: the loop ≥ 30 Hz).
 """
 
 import json
@@ -326,8 +327,9 @@ def main() -> int:
     body.append(table(["render 64×64 [ms]", "encode [ms]", "field [ms]", "total [ms]", "loop rate [Hz]", "target"],
                       [[f"{timing['render_ms']:.2f}", f"{timing['encode_ms']:.2f}", f"{timing['field_ms']:.2f}",
                         f"{timing['total_ms']:.2f}", f"{timing['loop_hz']:.0f}", "≥ 30 Hz"]]))
-    body.append("\nIn Drake, `vision_grasp` with live conditioning renders, encodes and evaluates every 1/30 s; "
-                "its real-time factor is in table 5 (≥ 1 means the loop keeps 30 Hz in real time).\n"
+    body.append("\nIn Drake, `vision_grasp` with live conditioning renders and encodes once a camera frame "
+                "(`vision.camera_rate`, 30 Hz) and evaluates the field at the scenario's `field_rate` (100 Hz); "
+                "its real-time factor is in table 5 (≥ 1 means the loop keeps those rates in real time).\n"
                 "\n## 7. Contraction of the realized fields, per task\n\n"
                 + table(["skill", "task", "designed Ĵ: max eigenvalue (model units)", "realized sym ∂f/∂x: max eigenvalue",
                          "share of points not contracting"],

@@ -8,7 +8,7 @@ went, the real-time factor; ``--html`` writes a Meshcat replay of the last run.
 
     python examples/vision_grasp.py                      # all three positions, seed 0
     python examples/vision_grasp.py --position 2 --html vision.html
-    python examples/vision_grasp.py --hold live          # re-encode every frame (30 Hz)
+    python examples/vision_grasp.py --hold live          # re-encode every camera frame (30 Hz)
 """
 
 import dataclasses

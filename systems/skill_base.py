@@ -23,12 +23,12 @@ from ncds_drake.systems.fault import checked_mode, fault_error, port_problem, re
 from ncds_drake.validate import as_states
 
 #: Default update rates [Hz] by skill kind (a latent query costs milliseconds).
-DEFAULT_RATE = {"plain": 200.0, "latent": 100.0, "conditional": 30.0, "conditional-latent": 30.0, "modulated": 100.0}
+DEFAULT_RATE = {"plain": 200.0, "latent": 100.0, "conditional": 100.0, "conditional-latent": 30.0, "modulated": 100.0}
 
 
-def checked_rate(rate: float) -> float:
+def checked_rate(rate: float, name: str = "field rate") -> float:
     if not (np.isfinite(rate) and rate > 0):
-        raise NCDSError(f"field rate must be a positive number of Hz, got {rate}")
+        raise NCDSError(f"{name} must be a positive number of Hz, got {rate}")
     return float(rate)
 
 

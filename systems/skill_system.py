@@ -10,7 +10,7 @@ from ncds_drake.systems.skill_base import DEFAULT_RATE, SkillSystem
 
 
 def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False,
-                 on_fault: str = "raise") -> SkillSystem:
+                 on_fault: str = "raise", condition_rate: float | None = None) -> SkillSystem:
     """The Drake system of a skill of any kind: input ``state``, output ``velocity``.
 
     Arguments:
@@ -19,6 +19,8 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
             ``DEFAULT_RATE``).
         hold: A conditional skill's condition: encoded at t = 0 only (``first``, the
             paper's) or every update (``live``).
+        condition_rate: With ``hold="live"``, encode the condition once per frame of this
+            rate [Hz] (a camera's) instead of at every update.
         compile: Run a latent or modulated skill's query from its AOTInductor package, a
             plain default skill's from its native library (``Skill.compile``).
         on_fault: A bad input or result raises (``"raise"``) or latches the safe stop, a
@@ -37,7 +39,7 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
     if skill.kind == "modulated":
         return ModulatedSkillSystem(skill, rate, compile=compile, on_fault=on_fault)
     if skill.is_conditional:
-        return ConditionalSkillSystem(skill, rate, hold, on_fault=on_fault)
+        return ConditionalSkillSystem(skill, rate, hold, on_fault=on_fault, condition_rate=condition_rate)
     if skill.is_latent:
         return LatentSkillSystem(skill, rate, compile=compile, on_fault=on_fault)
     return VelocityFieldSystem(skill, rate, on_fault=on_fault, compile=compile)

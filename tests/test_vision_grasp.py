@@ -6,7 +6,8 @@ import pytest
 import torch
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from ncds_drake.data.conditional import ConditionalDataset, lasa_target_conditioning
 from ncds_drake.data.vision import load_vision_set
@@ -69,6 +70,30 @@ def test_condition_port_gives_the_skills_velocity(target_skill):
     assert np.allclose(sys.GetOutputPort("equilibrium").Eval(ctx), condition, atol=1e-5)
 
 
+def test_a_live_condition_is_encoded_once_a_frame(target_skill):
+    """A target ramping from (4, −3) to (8, −3) over 1 s, read live by a 100 Hz field: every
+    update without a frame rate, only at frames k/10 s with ``condition_rate=10`` (the held
+    equilibrium is the target of the last frame)."""
+    ramp = PiecewisePolynomial.FirstOrderHold([0.0, 1.0], np.array([[4.0, 8.0], [-3.0, -3.0]]))
+    for condition_rate in (None, 10.0):
+        builder = DiagramBuilder()
+        sys = builder.AddSystem(ConditionalSkillSystem(target_skill, rate=100.0, hold="live",
+                                                       condition_rate=condition_rate))
+        x = builder.AddSystem(ConstantVectorSource(np.array([-20.0, 6.0])))
+        builder.Connect(x.get_output_port(), sys.GetInputPort("state"))
+        builder.Connect(builder.AddSystem(TrajectorySource(ramp)).get_output_port(), sys.GetInputPort("condition"))
+        log = LogVectorOutput(sys.GetOutputPort("equilibrium"), builder, 0.01)
+        diagram = builder.Build()
+        sim = Simulator(diagram)
+        sim.AdvanceTo(0.995)
+        data = log.FindLog(sim.get_context())
+        updated = np.maximum(data.sample_times() - 0.01, 0.0)   # a sample shows the update one period before
+        held = data.data()[0]
+        read_at = updated if condition_rate is None else np.floor(updated * condition_rate + 1e-9) / condition_rate
+        np.testing.assert_allclose(held, 4.0 + 4.0 * read_at, atol=1e-4)
+        assert len(np.unique(np.round(held, 6))) == (99 if condition_rate is None else 10)
+
+
 def test_missing_condition_is_a_clear_error(target_skill):
     diagram, _ = _vector_diagram(target_skill, None, [0.0, 0.0], connect=False)
     with pytest.raises(RuntimeError, match="condition port is not connected"):
@@ -78,6 +103,8 @@ def test_missing_condition_is_a_clear_error(target_skill):
 def test_system_refuses_unconditional_skill(line_skill):
     with pytest.raises(NCDSError, match="needs a task-conditional skill, got a plain skill"):
         ConditionalSkillSystem(line_skill)
+    with pytest.raises(NCDSError, match="condition_rate must be a positive number of Hz, got 0"):
+        ConditionalSkillSystem(Skill.load(SKILLS / "lasa_target.skill"), hold="live", condition_rate=0.0)
     with pytest.raises(NCDSError, match="hold"):
         ConditionalSkillSystem(Skill.load(SKILLS / "lasa_target.skill"), hold="sometimes")
 

@@ -3,7 +3,7 @@
 # The skill never sees the toy's position, only the image (64×64, RenderEngineVtk).
 name: vision_grasp
 duration: 10.0
-field_rate: 30.0
+field_rate: 100.0
 space: !Pose
   centre: [0.45, 0.0, 0.35]
 vision:

@@ -25,14 +25,15 @@ ODEINT_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun",
 
 
 @lru_cache(maxsize=32)
-def _gauss_legendre_np(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+def gauss_legendre_np(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [0, 1] in float64 numpy (cached: do not modify)."""
     t, w = np.polynomial.legendre.leggauss(nodes)
     return (t + 1.0) / 2.0, w / 2.0
 
 
 def gauss_legendre(nodes: int, dtype=torch.float32, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
     """Gauss–Legendre nodes and weights on [0, 1]; exact for polynomials of degree 2K−1."""
-    t, w = _gauss_legendre_np(int(nodes))
+    t, w = gauss_legendre_np(int(nodes))
     return (torch.as_tensor(t, dtype=dtype, device=device),
             torch.as_tensor(w, dtype=dtype, device=device))
 

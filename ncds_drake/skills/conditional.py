@@ -19,6 +19,7 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.fields.conditional import ConditionalNCDS
 from ncds_drake.fields.conditions import ConditionConfig, Encoded, check_condition
 from ncds_drake.fields.config import FieldConfig
+from ncds_drake.fields.ncds_numpy import numpy_ncds
 from ncds_drake.skills.base import Field, SkillBase, arrays_of, tensors_of
 from ncds_drake.skills.plain import Skill
 from ncds_drake.validate import as_states
@@ -108,6 +109,7 @@ class ConditionalSkill(SkillBase, kind="conditional"):
         self.dataset = ConditionalDataset("tasks", self.tasks, "label").combined()
         self.center = torch.as_tensor(scaling.center, dtype=torch.float32)
         self.scale = float(scaling.scale)
+        self.fast_field = numpy_ncds(model.field, np.float32)   # f(y; ϖ) in numpy (weights read now), or None
 
     @property
     def dim(self) -> int:
@@ -179,8 +181,14 @@ class ConditionalSkill(SkillBase, kind="conditional"):
             return encoded, self.model.equilibrium(cond[:1], encoded)
 
     def velocity_at(self, x, encoded: Encoded, x_star) -> np.ndarray:
-        """ẋ (D,) at one state and an encoded condition from :meth:`encode_condition`."""
+        """ẋ (D,) at one state and an encoded condition from :meth:`encode_condition`, in
+        numpy where the field has its twin (``fields.ncds_numpy``, float32 like the torch
+        model's weights), else in torch."""
         arr, _ = as_states(x, self.dim)
+        if self.fast_field is not None:
+            y = (arr - self.scaling.center) / self.scale
+            target = None if x_star is None else x_star[0].double().numpy()
+            return self.scale * self.fast_field(y, encoded.embedding[0].double().numpy(), target)[0]
         with torch.no_grad():
             y = (torch.from_numpy(arr).to(self.dtype) - self.center) / self.scale
             return (self.scale * self.model.velocity(y, encoded, x_star))[0].double().numpy()

@@ -139,7 +139,9 @@ def add_skill_chain(builder, station: Station, skill, drop=None) -> Chain:
 
     hold = sc.vision.hold if sc.vision is not None else "first"
     mode = sc.fault_mode
-    fieldsys = add("skill", skill_system(skill, field_rate(sc, skill), hold=hold, compile=compile, on_fault=mode))
+    frames = sc.vision.camera_rate if sc.vision is not None else None    # the camera renders once a frame
+    fieldsys = add("skill", skill_system(skill, field_rate(sc, skill), hold=hold, compile=compile, on_fault=mode,
+                                         condition_rate=frames))
     builder.Connect(state, fieldsys.GetInputPort("state"))
     velocity = fieldsys.GetOutputPort("velocity")
     if skill.kind == "modulated":

@@ -121,7 +121,7 @@ class Vision:
     position: int = 0
     seed: int = 0
     hold: str = "first"               # condition on the first image, or on every frame ("live")
-    camera_rate: float = 30.0         # Hz
+    camera_rate: float = 30.0         # Hz: frames rendered and encoded with hold: live (the field runs at field_rate)
     start_demo: int = -1
     drop_skill: str = ""
     swap_time: float = 0.0
