@@ -408,8 +408,8 @@ def main():
             "1 kHz, fields at the scenarios' rates, no Meshcat but in the column that says so, one torch "
             "thread). The field is the skills' "
             "updates and the planar modulation; the camera renders when the skill reads its image (once with "
-            f"`hold: first`, at the field rate with `live`). The real-time factor is the median of {a.repeats} "
-            "unprofiled runs, the Meshcat one a single run. Method: the script's docstring.")
+            "`hold: first`, once a frame of `vision.camera_rate`, 30 Hz, with `live`). The real-time factor "
+            f"is the median of {a.repeats} unprofiled runs, the Meshcat one a single run. Method: the script's docstring.")
     raw = {"profile": [{k: v for k, v in m.items() if k != "behaviour"} for m in after]}
     if package is not None:
         body += (f"\n\n## Against `{a.baseline}`\n\nEach scenario ran in a fresh process, the baseline's first, "
