@@ -1,7 +1,7 @@
 """The NCDS field's numpy twin (fields/ncds_numpy.py) computes what the torch field computes:
 every Jacobian form, regulariser, anchor and activation, with and without a condition, in
-float64 to rounding and in float32 to float32's precision; the conditional skill answers
-through it."""
+float64 to rounding and in float32 to float32's precision; the conditional skill and a
+plain NCDS skill answer through it."""
 
 import itertools
 
@@ -90,3 +90,17 @@ def test_the_conditional_skill_answers_through_the_twin(bundled):
     finally:
         skill.fast_field = twin
     assert np.abs(fast - torch_path).max() <= 1e-5 * np.abs(torch_path).max()
+
+
+def test_a_plain_ncds_skill_answers_through_the_twin_in_its_dtype(line_skill):
+    assert line_skill.config.model == "ncds" and line_skill.fast_field is not None
+    x = line_skill.dataset.positions[0][::20]
+    with torch.no_grad():
+        want = line_skill.field(torch.as_tensor(x, dtype=torch.float64).to(line_skill.dtype)).double().numpy()
+    got = line_skill.velocity(x)
+    assert np.abs(got - want).max() <= 1e-5 * np.abs(want).max()
+    wide = line_skill.to(torch.float64)
+    with torch.no_grad():
+        exact = wide.field(torch.as_tensor(x, dtype=torch.float64)).numpy()
+    np.testing.assert_allclose(wide.velocity(x), exact, rtol=1e-11, atol=1e-12 * np.abs(exact).max())
+    assert numpy_ncds(model(condition_dim=C)) is not None and model(condition_dim=C).numpy_field() is None

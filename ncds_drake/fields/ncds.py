@@ -18,6 +18,7 @@ fixed ϖ. ``forward(x, condition, target)`` also takes the equilibrium x*(ϖ) pe
 anchor follows it: x0 = x* for ``target``, x0 = x* + (x0 − x*_train) for the learned ones.
 """
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -25,6 +26,7 @@ from ncds_drake.errors import NCDSError
 from ncds_drake.fields.config import FieldConfig
 from ncds_drake.fields.contraction import JacobianNetwork, SkewNetwork, apply_negative_definite, negative_definite
 from ncds_drake.fields.integrate import line_integral
+from ncds_drake.fields.ncds_numpy import numpy_ncds
 from ncds_drake.fields.regularisation import make_regulariser
 
 
@@ -73,6 +75,15 @@ class NCDS(nn.Module):
         """L_ε of the regulariser at the batch x, or [x, ϖ] (0 for ``constant``)."""
         z = x if condition is None else torch.cat([x, condition], dim=-1)
         return self.regulariser.loss(z, self.jacobian_hat)
+
+    def numpy_field(self):
+        """x ↦ f(x) in numpy for (B, D) arrays, in this model's dtype (float32 as trained: 0.15
+        against 0.43 ms for one 2-D query, benchmarks/bench_twin.py), or None for an ODE integrator
+        (``fields.ncds_numpy``); the weights are read now."""
+        if self.config.condition_dim:
+            return None             # a conditional field: ConditionalSkill makes its own twin
+        dtype = np.float64 if self.target.dtype == torch.float64 else np.float32
+        return numpy_ncds(self, dtype)
 
     def _jacobian_vector(self, points: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         if self.config.jacobian == "unconstrained":

@@ -6,7 +6,7 @@
 with the K Gauss–Legendre nodes of ``integrate.line_integral``: the same arithmetic as
 ``NCDS.forward`` with the quadrature integrator, for every Jacobian form, regulariser and
 anchor, without torch's per-operation overhead, which is most of a single query's cost (a
-conditional vision skill: 0.42 ms in torch, 0.13 ms here in float32). The weights are read
+conditional vision skill: 0.41 ms in torch, 0.17 ms here in float32; benchmarks/bench_twin.py). The weights are read
 when the twin is made, in the dtype asked for: float32, the dtype they were trained in,
 runs numpy's tanh and matmuls twice as fast as float64 on this machine's CPUs.
 """

@@ -68,9 +68,10 @@ class Skill(SkillBase, kind="plain"):
         return self.field
 
     def velocity(self, x, *, condition=None) -> np.ndarray:
-        """As :meth:`SkillBase.velocity`; a model with a numpy path (the coupling chart of
-        ``metric``) answers in float64 numpy, which is several times quicker for one state,
-        and after :meth:`compile` from its native library, quicker again."""
+        """As :meth:`SkillBase.velocity`; a model with a numpy path (``metric`` on the coupling
+        chart, in float64; ``ncds``, in the model's dtype) answers in numpy, which is several
+        times quicker for one state, and after :meth:`compile` from its native library,
+        quicker again."""
         if self.fast_field is None:
             return super().velocity(x, condition=condition)
         self.check_no_condition(condition)
