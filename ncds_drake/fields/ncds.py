@@ -18,7 +18,6 @@ fixed ϖ. ``forward(x, condition, target)`` also takes the equilibrium x*(ϖ) pe
 anchor follows it: x0 = x* for ``target``, x0 = x* + (x0 − x*_train) for the learned ones.
 """
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -82,8 +81,7 @@ class NCDS(nn.Module):
         (``fields.ncds_numpy``); the weights are read now."""
         if self.config.condition_dim:
             return None             # a conditional field: ConditionalSkill makes its own twin
-        dtype = np.float64 if self.target.dtype == torch.float64 else np.float32
-        return numpy_ncds(self, dtype)
+        return numpy_ncds(self)
 
     def _jacobian_vector(self, points: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         if self.config.jacobian == "unconstrained":

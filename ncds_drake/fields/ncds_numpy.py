@@ -48,14 +48,17 @@ def numpy_mlp(net: nn.Sequential, dtype=np.float64) -> Callable[[np.ndarray], np
     return apply
 
 
-def numpy_ncds(field, dtype=np.float64) -> Callable | None:
+def numpy_ncds(field, dtype=None) -> Callable | None:
     """``f(x, condition=None, equilibrium=None)`` for (B, D) arrays (condition ϖ (C,) or
-    (B, C), equilibrium x*(ϖ) (D,) or (B, D)), computed in ``dtype`` and returned in float64, equal to
+    (B, C), equilibrium x*(ϖ) (D,) or (B, D)), computed in ``dtype`` (default: the field's
+    own, float64 for a float64 model, else float32) and returned in float64, equal to
     ``field(x, condition=…, target=…)`` in that precision; None where the field integrates
     with torchdiffeq (not quadrature) or has a layer this does not know."""
     c = field.config
     if c.integrator != "quadrature":
         return None
+    if dtype is None:
+        dtype = np.float64 if field.target.dtype == torch.float64 else np.float32
     D = c.dim
     jac = numpy_mlp(field.jacobian_net.net, dtype)
     skew = None if field.skew_net is None else numpy_mlp(field.skew_net.net, dtype)

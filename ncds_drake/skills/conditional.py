@@ -109,7 +109,7 @@ class ConditionalSkill(SkillBase, kind="conditional"):
         self.dataset = ConditionalDataset("tasks", self.tasks, "label").combined()
         self.center = torch.as_tensor(scaling.center, dtype=torch.float32)
         self.scale = float(scaling.scale)
-        self.fast_field = numpy_ncds(model.field, np.float32)   # f(y; ϖ) in numpy (weights read now), or None
+        self.fast_field = numpy_ncds(model.field)   # f(y; ϖ) in numpy, its dtype (weights read now), or None
 
     @property
     def dim(self) -> int:
@@ -144,6 +144,7 @@ class ConditionalSkill(SkillBase, kind="conditional"):
         other = copy.copy(self)
         other.model = copy.deepcopy(self.model).to(dtype)
         other.center = self.center.to(dtype)
+        other.fast_field = numpy_ncds(other.model.field)
         return other
 
     def default_dt(self, condition) -> float:
