@@ -71,7 +71,7 @@ SCENARIOS = {
 #: that a tree lacks is skipped
 TIMED = {
     "field update": [("skill_base", "SkillSystem", ("_update",))],
-    "modulation, phase switch": [("modulation_system", "ModulationSystem", ("_calc_velocity",)),
+    "modulation, phase switch": [("modulation_system", "ModulationSystem", ("_calc",)),
                                  ("phase_switch", "PhaseSwitch", ("_update", "_calc_velocity"))],
     "controller": [("torque_command", "TorqueCommandSystem", ("_CalcCommand", "_CalcTorque", "_CalcSaturated"))],
     "TCP pose": [("tcp", "TcpPose", ("_calc_pose", "_calc_position"))],
@@ -129,20 +129,24 @@ def wrapper_cost(acc: Accumulators, n: int = 20000) -> float:
     return max(0.0, min(best[1::2]) - min(best[0::2]))
 
 
-def patch(acc: Accumulators) -> list:
-    """Wrap the TIMED callbacks in place; returns what to restore."""
-    undo = []
+def patch(acc: Accumulators) -> tuple[list, list]:
+    """Wrap the TIMED callbacks in place; returns what to restore and the "Class.method" names
+    this tree lacks (their time, if the tree has it elsewhere, falls to the framework row)."""
+    undo, missing = [], []
     for label, targets in TIMED.items():
         for module, name, methods in targets:
             try:
                 cls = getattr(importlib.import_module(f"ncds_drake.systems.{module}"), name)
             except (ImportError, AttributeError):
+                missing.append(name)
                 continue
             for method in methods:
                 if method in vars(cls):
                     undo.append((cls, method, vars(cls)[method]))
                     setattr(cls, method, acc.wrap(label, vars(cls)[method]))
-    return undo
+                else:
+                    missing.append(f"{name}.{method}")
+    return undo, missing
 
 
 def scenario_of(label: str, compile: bool):
@@ -258,7 +262,7 @@ def measure(label: str, duration: float, compile: bool, repeats: int = 3) -> dic
     sc = scenario_of(label, compile)
     skill = load_skill(SKILLS / SCENARIOS[label][1])
     acc = Accumulators()
-    undo = patch(acc)
+    undo, missing = patch(acc)
     try:
         run = build_run(sc, skill)
         acc.seconds.clear(), acc.calls.clear()
@@ -296,7 +300,7 @@ def measure(label: str, duration: float, compile: bool, repeats: int = 3) -> dic
             "profiled_wall_per_second": wall * per,
             "seconds_per_simulated_second": rows, "non_field": non_field,
             "field": sum(rows[k] for k in FIELD), "calls_per_simulated_second": {k: v * per for k, v in acc.calls.items()},
-            "behaviour": measured}
+            "behaviour": measured, "untimed_callbacks": missing}
 
 
 def worker(a) -> None:
@@ -410,6 +414,9 @@ def main():
             "updates and the planar modulation; the camera renders when the skill reads its image (once with "
             "`hold: first`, once a frame of `vision.camera_rate`, 30 Hz, with `live`). The real-time factor "
             f"is the median of {a.repeats} unprofiled runs, the Meshcat one a single run. Method: the script's docstring.")
+    untimed = sorted({name for m in after for name in m.get("untimed_callbacks", [])})
+    if untimed:
+        body += f" Callbacks this tree lacks (their time, if any, is in the framework row): {', '.join(untimed)}."
     raw = {"profile": [{k: v for k, v in m.items() if k != "behaviour"} for m in after]}
     if package is not None:
         body += (f"\n\n## Against `{a.baseline}`\n\nEach scenario ran in a fresh process, the baseline's first, "

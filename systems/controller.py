@@ -38,7 +38,10 @@ twist beyond twice those limits, raises ``RuntimeError`` naming the port, or wit
 Everything after Drake's kinematics (J, M, the gravity forces, X_WE) runs in the native
 library of ``impedance_native`` (``impedance_law.cpp``) once it has matched ``numpy_tau``, the
 same law in numpy, on ``PARITY_STATES`` states; ``native=False`` keeps numpy, and where no C++
-compiler builds the library the numpy law runs and the log says so once.
+compiler builds the library the numpy law runs and the log says so once. The library's call
+also checks the inputs and holds the twist to ``CARTESIAN_SPEED_LIMIT`` (``_checked_tau``), so
+a good step runs no Python checks; an input it refuses goes through the Python checks, which
+name the port.
 
 The mass matrix used for Λ and J̄ is the arm block of the plant's (it includes the
 reflected rotor inertia of the drives and treats the PD-held fingers as locked). Near a
@@ -57,6 +60,7 @@ from scipy.linalg import lapack
 
 from ncds_drake.errors import NCDSError
 from ncds_drake.systems import impedance_native
+from ncds_drake.systems.fault import FAULT_FACTOR, not_finite
 from ncds_drake.systems.stations.panda import ARM_JOINTS, FINGER_JOINTS, HOME_Q, TCP_FRAME
 from ncds_drake.systems.torque_command import JOINT_SPEED_SHARE, TorqueCommandSystem, index_of
 
@@ -232,7 +236,8 @@ class CartesianImpedanceController(TorqueCommandSystem):
             gains = self._gains
             params = np.concatenate([self._k, np.sqrt(gains.damping_design_stiffness), gains.damping_design_stiffness,
                                      [self._two_zeta, gains.damping_ratio, FLOOR, self._S2_min, self._S2_max,
-                                      JOINT_DAMPING, JOINT_SPEED_SHARE], self._joint_speed_scale])
+                                      JOINT_DAMPING, JOINT_SPEED_SHARE], self._joint_speed_scale,
+                                     self._scaled_limit, FAULT_FACTOR * self.velocity_limit])
             law = impedance_native.NativeLaw(path, params, (self._nq, self._nv, self._arm_v.start), self._pd_gain,
                                              self._pd_offset, self._driven, info)
             error = self._law_error(law)
@@ -252,8 +257,10 @@ class CartesianImpedanceController(TorqueCommandSystem):
             return None
 
     def _law_error(self, law) -> float:
-        """max |τ_native − τ_numpy| / max(1, max |τ_numpy|) (and inf where a flag differs) on
-        ``PARITY_STATES`` states within the joint limits, one of them singular (the floored route)."""
+        """max |τ_native − τ_numpy| / max(1, max |τ_numpy|) (and inf where a flag differs, or a bad
+        input is not refused) on ``PARITY_STATES`` states within the joint limits, one of them
+        singular (the floored route), every other one with V_des 1.5× its Cartesian limit; the
+        numpy side is what ``torque_command`` does without the library (the limit, then the law)."""
         plant, rng = self._plant, np.random.default_rng(0)
         lo, hi = plant.GetPositionLowerLimits()[self._arm_q], plant.GetPositionUpperLimits()[self._arm_q]
         worst = 0.0
@@ -264,11 +271,20 @@ class CartesianImpedanceController(TorqueCommandSystem):
             X_des = RigidTransform(RotationMatrix(RollPitchYaw(rng.uniform(-np.pi, np.pi, 3))),
                                    rng.normal([0.4, 0.0, 0.4], 0.2))
             V_des = rng.normal(0.0, 0.5, 6)
-            expected, scaled, _ = self.numpy_tau(x, X_des, V_des)
+            if trial % 2:
+                V_des *= 1.5 / float((np.abs(V_des) / self._scaled_limit).max())
+            ratio = float((np.abs(V_des) / self._scaled_limit).max())
+            expected, scaled, _ = self.numpy_tau(x, X_des, V_des / ratio if ratio > 1.0 else V_des)
             tau, native_scaled, _ = self._native_tau(law, x, X_des, V_des)
-            if scaled != native_scaled:
+            if (scaled or ratio > 1.0) != native_scaled:
                 return float("inf")
             worst = max(worst, float(np.max(np.abs(tau - expected))) / max(1.0, float(np.max(np.abs(expected)))))
+        bad_state = np.concatenate([q, np.full(self._nv, np.nan)])
+        bad_pose = RigidTransform(RotationMatrix(), np.array([np.nan, 0.0, 0.0]))
+        beyond = 2.5 * self.velocity_limit
+        if any(self._native_tau(law, *inputs) is not None for inputs in (
+                (bad_state, X_des, V_des), (x, bad_pose, V_des), (x, X_des, beyond), (x, X_des, V_des * np.nan))):
+            return float("inf")
         return worst
 
     @property
@@ -336,22 +352,35 @@ class CartesianImpedanceController(TorqueCommandSystem):
             raise RuntimeError(f"{type(self).__name__}: J Jᵀ + δI is not positive definite (LAPACK info {info})")
         return float((np.abs(np.dot(y, J_WE)) * self._joint_speed_scale).max())
 
+    def _checked_tau(self, context, x: np.ndarray):
+        """The native law checks the inputs and applies ``CARTESIAN_SPEED_LIMIT`` in the same
+        call (``impedance_law.cpp``); a bad input returns None, and ``torque_command`` then
+        finds the port and raises or stops as without it."""
+        if self._law is None:
+            return None
+        return self._native_tau(self._law, x, self._pose_port.Eval(context), self._velocity_port.Eval(context))
+
     def _tau(self, context, x: np.ndarray, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
         X_WE_des = self._pose_port.Eval(context)
         if self._law is not None:
-            return self._native_tau(self._law, x, X_WE_des, V_WE_des)
+            result = self._native_tau(self._law, x, X_WE_des, V_WE_des)
+            if result is not None:
+                return result
         return self.numpy_tau(x, X_WE_des, V_WE_des)
 
     def _native_tau(self, law, x: np.ndarray, X_WE_des: RigidTransform, V_WE_des: np.ndarray):
-        """The law through ``impedance_native``: Drake's kinematics here, the rest in the library."""
+        """The law through ``impedance_native``: Drake's kinematics here, the rest in the library;
+        None where the library refuses an input (not finite, beyond the fault bound)."""
         plant, ctx = self._plant, self._plant_context
+        if not_finite(x):                 # Drake's SetPositionsAndVelocities exits the process on one
+            return None
         plant.SetPositionsAndVelocities(ctx, x)
         J = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo, self._world,
                                               self._world)
         X_WE = plant.CalcRelativeTransform(ctx, self._world, self._frame_E)
-        tau, scaled, _ = law(J, plant.CalcMassMatrix(ctx), plant.CalcGravityGeneralizedForces(ctx), x,
-                             X_WE.GetAsMatrix34(), X_WE_des.GetAsMatrix34(), V_WE_des)
-        return tau, scaled, False
+        result = law(J, plant.CalcMassMatrix(ctx), plant.CalcGravityGeneralizedForces(ctx), x,
+                     X_WE.GetAsMatrix34(), X_WE_des.GetAsMatrix34(), V_WE_des)
+        return None if result is None else (result[0], result[1], False)
 
     def numpy_tau(self, x: np.ndarray, X_WE_des: RigidTransform, V_WE_des: np.ndarray) -> tuple[np.ndarray, bool, bool]:
         """The law in numpy (the reference of the native library): (τ, scaled to the joints'

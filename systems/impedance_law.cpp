@@ -9,12 +9,20 @@
 // fixed sizes (6-D task, 7 arm joints) and no allocation. controller.py checks it against its
 // numpy law on every build.
 //
+// Before the law, the inputs are checked and V_des is held to the Cartesian speed limits, as
+// torque_command.py does in Python: a state or X_des that is not finite, or a component of
+// V_des beyond ±fault_bound (NaN included), returns 4 with nothing computed (the caller then
+// finds which port, in Python); V_des above cartesian_limit in some component is scaled down
+// uniformly to it.
+//
 // Layout of `params` (doubles): k[6] (K's diagonal), s[6] (S), kd[6] (K_d), two_zeta,
-// damping_ratio, floor, s2_min, s2_max, joint_damping (δ), share, joint_speed_scale[7].
+// damping_ratio, floor, s2_min, s2_max, joint_damping (δ), share, joint_speed_scale[7],
+// cartesian_limit[6], fault_bound[6].
 // `dims` (ints): nq, nv, the arm's first velocity index. `driven` (nv): 1 on the arm's and
 // the fingers' rows, 0 on others (another body's).
 // Returns 0, or 1 (J Jᵀ + δI not positive definite), 2 (the arm's M not), 3 (an
-// eigendecomposition did not converge). `flags`: [scaled to the joints' limits, floored].
+// eigendecomposition did not converge), 4 (a bad input). `flags`: [scaled to the joints'
+// limits, floored, scaled to the Cartesian limits].
 
 #include <cmath>
 
@@ -159,9 +167,20 @@ extern "C" int ncds_impedance_tau(const double* params, const int* dims, const d
   const double *k = params, *s = params + 6, *kd = params + 12;
   const double two_zeta = params[18], damping_ratio = params[19], floor = params[20];
   const double s2_min = params[21], s2_max = params[22], delta = params[23], share = params[24];
-  const double* speed_scale = params + 25;
+  const double *speed_scale = params + 25, *cartesian_limit = params + 32, *fault_bound = params + 38;
   const int nq = dims[0], nv = dims[1], a0 = dims[2], nx = nq + nv;
-  flags[0] = flags[1] = 0;
+  flags[0] = flags[1] = flags[2] = 0;
+  for (int i = 0; i < nx; ++i)
+    if (!std::isfinite(x[i])) return 4;
+  for (int i = 0; i < 12; ++i)
+    if (!std::isfinite(X_des[i])) return 4;
+  double cartesian = 0.0;      // the largest |V_des,r| / cartesian_limit_r
+  for (int r = 0; r < T; ++r) {
+    const double size = std::fabs(V_des[r]);
+    if (!(size <= fault_bound[r])) return 4;
+    cartesian = size / cartesian_limit[r] > cartesian ? size / cartesian_limit[r] : cartesian;
+  }
+  if (cartesian > 1.0) flags[2] = 1;
   double j[T][A];
   for (int r = 0; r < T; ++r)
     for (int c = 0; c < A; ++c) j[r][c] = J[r * nv + a0 + c];
@@ -174,7 +193,7 @@ extern "C" int ncds_impedance_tau(const double* params, const int* dims, const d
       for (int i = 0; i < A; ++i) sum += j[r][i] * j[c][i];
       jjt[r * T + c] = sum + (r == c ? delta : 0.0);
     }
-    y[r] = v_des[r] = V_des[r];
+    y[r] = v_des[r] = flags[2] ? V_des[r] / cartesian : V_des[r];
   }
   if (!cholesky(jjt, T)) return 1;
   cholesky_solve(jjt, T, y);

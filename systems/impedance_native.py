@@ -26,12 +26,14 @@ SUFFIX = ".so"
 FLAGS = ("-std=c++17", "-O2", "-shared", "-fPIC")
 ERRORS = {1: "J Jᵀ + δI is not positive definite", 2: "the arm's mass matrix is not positive definite",
           3: "an eigendecomposition did not converge"}
+BAD_INPUT = 4       # the library's code for an input it refuses (the caller finds which port)
 
 
 class NativeLaw:
     """τ and the [scaled, floored] flags from Drake's J (6 × nv), M, gravity forces, the state,
-    X_WE and X_des (3 × 4) and V_des (``impedance_law.cpp``'s call). The inputs are copied into
-    buffers allocated once, so the call passes fixed pointers."""
+    X_WE and X_des (3 × 4) and V_des (``impedance_law.cpp``'s call), which checks the inputs and
+    holds V_des to the Cartesian limits first. The inputs are copied into buffers allocated
+    once, so the call passes fixed pointers."""
 
     def __init__(self, path: Path, params: np.ndarray, dims: tuple[int, int, int], pd_gain: np.ndarray,
                  pd_offset: np.ndarray, driven: np.ndarray, info: dict):
@@ -47,14 +49,16 @@ class NativeLaw:
         self._driven = np.ascontiguousarray(driven, dtype=np.float64)
         self._J, self._M, self._gravity = np.zeros((6, nv)), np.zeros((nv, nv)), np.zeros(nv)
         self._x, self._X_WE, self._X_des, self._V = np.zeros(nq + nv), np.zeros((3, 4)), np.zeros((3, 4)), np.zeros(6)
-        self._tau, self._flags = np.zeros(nv), np.zeros(2, dtype=np.intc)
+        self._tau, self._flags = np.zeros(nv), np.zeros(3, dtype=np.intc)
         self.floored = False              # whether the last call took the floored route
         self._pointers = [a.ctypes.data for a in (
             self._params, self._dims, self._J, self._M, self._gravity, self._x, self._X_WE, self._X_des, self._V,
             self._pd_gain, self._pd_offset, self._driven, self._tau, self._flags)]
 
-    def __call__(self, J, M, gravity, x, X_WE, X_des, V_des) -> tuple[np.ndarray, bool, bool]:
-        """(τ, scaled to the joints' limits, floored); RuntimeError when the law fails."""
+    def __call__(self, J, M, gravity, x, X_WE, X_des, V_des) -> tuple[np.ndarray, bool, bool] | None:
+        """(τ, scaled to the Cartesian or the joints' limits, floored); None for a bad input (a
+        state or X_des not finite, V_des beyond the fault bound: nothing computed);
+        RuntimeError when the law fails."""
         self._J[:] = J
         self._M[:] = M
         self._gravity[:] = gravity
@@ -63,10 +67,12 @@ class NativeLaw:
         self._X_des[:] = X_des
         self._V[:] = V_des
         code = self._function(*self._pointers)
+        if code == BAD_INPUT:
+            return None
         if code != 0:
             raise RuntimeError(f"the native impedance law failed: {ERRORS.get(code, f'code {code}')}")
         self.floored = bool(self._flags[1])
-        return self._tau.copy(), bool(self._flags[0]), self.floored
+        return self._tau.copy(), bool(self._flags[0] or self._flags[2]), self.floored
 
 
 def law_key() -> dict:

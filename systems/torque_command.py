@@ -126,13 +126,23 @@ class TorqueCommandSystem(LeafSystem):
         tau[self._finger_v] = tau_g[self._finger_v] - self._gains.finger_damping * v[self._finger_v]
         return tau
 
+    def _checked_tau(self, context, x: np.ndarray) -> tuple[np.ndarray, bool, bool] | None:
+        """(τ, limited, at the effort limit) from a law that checks the inputs and applies
+        ``velocity_limit`` itself (one native call), or None: then they are checked here first
+        and ``_tau`` computes τ. None here; the Cartesian controller's native law overrides it."""
+        return None
+
     def _CalcCommand(self, context, value):
         x = self._state_port_checked.Eval(context)
-        problem = self._input_problem(context)
-        if problem is not None and self.on_fault == "raise":
-            raise fault_error(self, context, problem)
+        problem, checked = None, self._checked_tau(context, x)
+        if checked is None:
+            problem = self._input_problem(context)
+            if problem is not None and self.on_fault == "raise":
+                raise fault_error(self, context, problem)
         limited = at_effort = False
-        if problem is None:
+        if checked is not None:
+            tau, limited, at_effort = checked
+        elif problem is None:
             v_des = self._velocity_port_checked.Eval(context)
             ratio = float((np.abs(v_des) / self._scaled_limit).max())
             limited = ratio > 1.0

@@ -133,6 +133,50 @@ def test_controller_equals_the_reference_law_where_the_scenarios_run(plant, name
                                    rtol=0, atol=1e-10)
 
 
+def outputs(controller, x, X_WE_des, V_WE_des) -> dict:
+    context = controller.CreateDefaultContext()
+    controller.GetInputPort("plant_state").FixValue(context, x)
+    controller.GetInputPort("desired_pose").FixValue(context, X_WE_des)
+    controller.GetInputPort("desired_velocity").FixValue(context, V_WE_des)
+    return {name: controller.GetOutputPort(name).Eval(context).copy()
+            for name in ("torque", "saturated", "limited", "fault")}
+
+
+@pytest.mark.parametrize("joint_share", [JOINT_SPEED_SHARE, 50.0], ids=["default", "cartesian-only"])
+def test_the_native_call_checks_and_limits_as_the_python_path_does(plant, monkeypatch, joint_share):
+    """The native law checks the inputs and holds the twist to the Cartesian limits in its own
+    call (no Python checks on a good step): every output equals the numpy controller's, within
+    the limits, between them and twice them, beyond them and on NaN (the safe stop). At the
+    Panda's speeds the joints' share binds whenever the Cartesian limit does (and a twist's
+    scale then drops out), so a second run lifts the share to see the Cartesian limit alone."""
+    monkeypatch.setattr(controller_module, "JOINT_SPEED_SHARE", joint_share)
+    rng = np.random.default_rng(11)
+    native = controller_of(plant, True, on_fault="stop")
+    numpy_law = controller_of(plant, False, on_fault="stop")
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    limit = controller_module.CARTESIAN_SPEED_LIMIT
+    for trial in range(40):
+        x = np.concatenate([rng.uniform(lo, hi), rng.normal(0, 0.5, 9)])
+        X_des, V_des = random_targets(rng)
+        share = (0.5, 1.5, 2.5, 1.0)[trial % 4]          # of the largest component's limit; 2.5 is a fault
+        V_des = V_des / np.abs(V_des / limit).max() * share
+        bad_state = trial % 10 == 9
+        if bad_state:
+            x[trial % 18] = np.nan
+        a, b = outputs(native, x, X_des, V_des), outputs(numpy_law, x, X_des, V_des)
+        for name in ("saturated", "limited", "fault"):
+            assert a[name][0] == b[name][0], (trial, name)
+        np.testing.assert_allclose(a["torque"], b["torque"], rtol=0, atol=1e-9 * max(1.0, np.abs(b["torque"]).max()))
+        assert a["fault"][0] == float(bad_state or share > 2.0)
+        if share == 1.5 and not bad_state:
+            assert a["limited"][0] == 1.0
+    good = np.concatenate([HOME_Q, np.zeros(9)])
+    with pytest.raises(RuntimeError, match="input port 'desired_velocity' is beyond its bound"):
+        outputs(controller_of(plant, True), good, X_des, 2.5 * limit)
+    with pytest.raises(RuntimeError, match="input port 'desired_pose' holds NaN"):
+        outputs(controller_of(plant, True), good, RigidTransform(RotationMatrix(), [np.nan, 0.0, 0.0]), 0.0 * limit)
+
+
 @pytest.mark.parametrize("native", [False, True], ids=["numpy", "native"])
 def test_at_a_singularity_the_floored_route_gives_the_reference(plant, monkeypatch, native):
     """Arm straight up (q = 0: joints 1, 3, 5, 7 share an axis): Λ⁻¹ is singular, its
