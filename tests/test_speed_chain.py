@@ -171,6 +171,9 @@ def test_the_native_call_checks_and_limits_as_the_python_path_does(plant, monkey
         if share == 1.5 and not bad_state:
             assert a["limited"][0] == 1.0
     good = np.concatenate([HOME_Q, np.zeros(9)])
+    one_call = controller_of(plant, True)
+    one_call._input_problem = lambda context: pytest.fail("a good step ran the Python checks")
+    outputs(one_call, good, X_des, 0.5 * limit)
     with pytest.raises(RuntimeError, match="input port 'desired_velocity' is beyond its bound"):
         outputs(controller_of(plant, True), good, X_des, 2.5 * limit)
     with pytest.raises(RuntimeError, match="input port 'desired_pose' holds NaN"):
