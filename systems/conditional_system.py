@@ -56,7 +56,7 @@ class ConditionalSkillSystem(SkillSystem):
 
     numpy_state = True      # velocity_at takes the measured state as an array
 
-    def __init__(self, skill, rate: float = 100.0, hold: str = "first", on_fault: str = "raise",
+    def __init__(self, skill, rate: float | None = None, hold: str = "first", on_fault: str = "raise",
                  condition_rate: float | None = None):
         if skill.kind not in ("conditional", "conditional-latent"):
             raise NCDSError(f"ConditionalSkillSystem needs a task-conditional skill, got a {skill.kind} skill; "

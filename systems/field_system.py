@@ -24,7 +24,7 @@ class VelocityFieldSystem(SkillSystem):
     (``Skill.compile``: built in seconds once per machine, then from the compile cache).
     """
 
-    def __init__(self, skill, rate: float = 200.0, on_fault: str = "raise", compile: bool = False):
+    def __init__(self, skill, rate: float | None = None, on_fault: str = "raise", compile: bool = False):
         super().__init__(skill, rate, on_fault)
         skill.check_no_condition(None)
         if compile and getattr(skill, "compiled", None) is None:

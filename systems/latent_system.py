@@ -34,7 +34,7 @@ class LatentSkillSystem(SkillSystem):
 
     numpy_state = True
 
-    def __init__(self, skill, rate: float = 100.0, compile: bool = False, on_fault: str = "raise"):
+    def __init__(self, skill, rate: float | None = None, compile: bool = False, on_fault: str = "raise"):
         if not skill.is_latent or skill.is_conditional:
             raise NCDSError(f"LatentSkillSystem needs an unconditional latent skill, got a {skill.kind} skill; "
                             "use skill_system(skill) for any kind")

@@ -56,7 +56,7 @@ class ModulatedSkillSystem(SkillSystem):
 
     numpy_state = True
 
-    def __init__(self, skill, rate: float = 100.0, compile: bool = False, on_fault: str = "raise"):
+    def __init__(self, skill, rate: float | None = None, compile: bool = False, on_fault: str = "raise"):
         if skill.kind != "modulated":
             raise NCDSError(f"ModulatedSkillSystem needs a modulated skill (a latent skill and its safety field), "
                             f"got a {skill.kind} skill; use skill_system(skill) for any kind")

@@ -1,8 +1,9 @@
 """What every skill system shares: the measured ``state`` → ``velocity`` zero-order hold.
 
 Every skill kind becomes a LeafSystem (``skill_system.skill_system`` picks it) with the input ``state`` (D, the *measured* state)
-and the output ``velocity`` (D, ẋ in the skill's units), evaluated every 1/rate seconds and
-held between updates (zero-order hold), plus ``condition`` (a vector, or an
+and the output ``velocity`` (D, ẋ in the skill's units), evaluated every 1/rate seconds
+(``rate`` None: ``DEFAULT_RATE`` of the skill's kind, for every system class) and held
+between updates (zero-order hold), plus ``condition`` (a vector, or an
 ``ImageRgba8U``) and ``obstacles`` inputs where the skill has them. Everything a system
 remembers between updates is discrete state in the Context, so two Simulators over one
 skill object never interfere. ``update_seconds`` (1) is the wall time of the last update.
@@ -50,9 +51,10 @@ class SkillSystem(LeafSystem):
 
     numpy_state = False
 
-    def __init__(self, skill, rate: float, on_fault: str = "raise"):
+    def __init__(self, skill, rate: float | None, on_fault: str = "raise"):
         super().__init__()
-        self.skill, self.rate = skill, checked_rate(rate)
+        self.skill = skill
+        self.rate = checked_rate(DEFAULT_RATE[skill.kind] if rate is None else rate)
         self.on_fault = checked_mode(on_fault)
         self._state = self.DeclareVectorInputPort("state", skill.dim)
         self._velocity = self.DeclareDiscreteState(skill.dim)

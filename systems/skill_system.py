@@ -6,7 +6,7 @@ from ncds_drake.systems.conditional_system import ConditionalSkillSystem
 from ncds_drake.systems.field_system import VelocityFieldSystem
 from ncds_drake.systems.latent_system import LatentSkillSystem
 from ncds_drake.systems.safety_system import ModulatedSkillSystem
-from ncds_drake.systems.skill_base import DEFAULT_RATE, SkillSystem
+from ncds_drake.systems.skill_base import SkillSystem
 
 
 def skill_system(skill, rate: float | None = None, *, hold: str = "first", compile: bool = False,
@@ -35,7 +35,6 @@ def skill_system(skill, rate: float | None = None, *, hold: str = "first", compi
     if not isinstance(skill, SkillBase):
         raise NCDSError(f"skill_system takes a skill (an ncds_drake.skills.SkillBase: load one with load_skill), "
                         f"got {type(skill).__name__}")
-    rate = DEFAULT_RATE[skill.kind] if rate is None else rate
     if skill.kind == "modulated":
         return ModulatedSkillSystem(skill, rate, compile=compile, on_fault=on_fault)
     if skill.is_conditional:

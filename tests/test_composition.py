@@ -10,6 +10,7 @@ from pydrake.systems.primitives import Integrator
 from pydrake.systems.sensors import ImageRgba8U
 
 from ncds_drake.systems import skill_system
+from ncds_drake.systems.skill_base import DEFAULT_RATE
 
 # (bundled skill, rate [Hz], horizon in demo durations, tolerance as a share of the demos' extent)
 CASES = {"plain": ("angle", 100.0, 2.0, 0.01), "latent": ("pose", 25.0, 2.0, 0.01),
@@ -123,3 +124,12 @@ def test_two_simulators_over_one_skill_run_interleaved_as_they_run_alone(name, b
     for sim, x in zip(together, alone):
         np.testing.assert_array_equal(diagram.GetOutputPort("x").Eval(sim.get_context()), x)
     assert not np.allclose(alone[0], alone[1])
+
+
+@pytest.mark.parametrize("name", ["line_skill", "pose_latent", "pose_modulated", "shape_conditional",
+                                  "shape_conditional_latent"])
+def test_a_system_built_without_a_rate_runs_at_its_kinds_default(name, request):
+    """Each skill system's own constructor and ``skill_system`` agree on the rate by kind."""
+    skill = request.getfixturevalue(name)
+    system = skill_system(skill)
+    assert type(system)(skill).rate == system.rate == DEFAULT_RATE[skill.kind]
