@@ -12,7 +12,9 @@ with the same functions it applies to our default skill:
    a peer on them and writes its rollouts, grid curves and realized-Jacobian eigenvalues;
 3. ``python benchmarks/bench_peers.py report --results /tmp/peers/results`` trains our
    default skill on each shape, evaluates everyone identically and writes
-   docs/benchmarks/peers.md and peers.json.
+   docs/benchmarks/peers.md and peers.json; ``--reuse docs/benchmarks/peers.json`` keeps an
+   earlier report's peer rows (marked, with their date) for peers whose results are not here,
+   so our row can be redone without retraining the peers.
 
 The protocol: rollouts by RK4 from each demonstration's start with its own sampling
 interval and length (paper "DTWD"); 100 grid curves over the demo box grown by 50%, 1000
@@ -25,6 +27,7 @@ certified metric too).
 
 import argparse
 import json
+import re
 import time
 from pathlib import Path
 
@@ -108,9 +111,20 @@ def cmd_export(a) -> None:
         print(f"wrote {out / shape}.npz")
 
 
+def earlier_rows(path: Path) -> list[dict]:
+    """The peers' rows of an earlier report (``--reuse``: its JSON, dated by the markdown
+    beside it), each marked with where it came from; our own rows are left out."""
+    note = path.with_suffix(".md")
+    date = re.search(r"` on (\d{4}-\d{2}-\d{2})\.", note.read_text()) if note.is_file() else None
+    made = date.group(1) if date else "an earlier run"
+    return [{**r, "reused_from": f"{path.name} of {made}"} for r in json.loads(path.read_text())
+            if not r["method"].startswith("ncds-drake")]
+
+
 def cmd_report(a) -> None:
     torch.set_num_threads(a.threads)
     results = Path(a.results)
+    earlier = earlier_rows(Path(a.reuse)) if a.reuse else []
     runs = []
     for shape in a.shapes:
         ds = load_lasa(shape)
@@ -124,6 +138,8 @@ def cmd_report(a) -> None:
                 out = dict(np.load(path, allow_pickle=False))
                 runs.append({"method": name, "shape": shape, **measure(ds, p, out),
                              "settings": str(out["settings"])})
+            else:
+                runs += [r for r in earlier if r["method"] == name and r["shape"] == shape]
     (DOCS / "peers.json").write_text(json.dumps(runs, indent=2))
     methods = list(dict.fromkeys(r["method"] for r in runs))
     rows = []
@@ -146,6 +162,11 @@ def cmd_report(a) -> None:
         if len(shared) < len(ours_shapes):
             body += (f"\n\n{m} ran on {', '.join(shared)} only; the mean is over those, and ours over the same "
                      f"shapes is {np.mean([ours_shapes[s] for s in shared]):.2f} mm.")
+    reused = {r["method"]: r["reused_from"] for r in runs if "reused_from" in r}
+    if reused:
+        body += ("\n\nNot re-run here (their results were not on this machine): "
+                 + ", ".join(f"{m}, whose rows are the figures measured under this protocol in {where}"
+                             for m, where in reused.items()) + " (`--reuse`); our rows are new.")
     if not any(r["method"] == "Euclideanizing Flows" for r in runs):
         body += ("\n\nEuclideanizing Flows is not in this run: with its authors' settings (1000 epochs, full batch) "
                  "one shape takes 20–35 min here. An earlier run of it under this protocol (quoted in issue 16, not "
@@ -170,6 +191,7 @@ def main():
     r.add_argument("--shapes", nargs="+", default=SHAPES)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--threads", type=int, default=2)
+    r.add_argument("--reuse", help="an earlier peers.json: peers without results under --results keep its rows")
     r.set_defaults(func=cmd_report)
     a = p.parse_args()
     a.func(a)

@@ -19,10 +19,11 @@ from ncds_drake.training.plain import train_skill
 MU = 0.05
 
 
-def _random_model(kind, dim, seed, gain, chart="coupling"):
+def _random_model(kind, dim, seed, gain, chart="coupling", radial=0.0):
     """A certified model with random parameters, scaled by ``gain`` to reach large curvatures."""
     torch.manual_seed(seed)
-    cfg = FieldConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind, chart=chart, chart_layers=4, chart_width=16)
+    cfg = FieldConfig(dim=dim, hidden=(16, 16), epsilon=MU, model=kind, chart=chart, chart_layers=4, chart_width=16,
+                      chart_radial=radial)
     model = (PotentialField if kind == "potential" else MetricField)(cfg, torch.randn(dim) * 0.3).double()
     with torch.no_grad():
         for p in model.parameters():
@@ -46,20 +47,25 @@ def test_potential_jacobian_is_bounded_by_minus_mu(seed, dim, gain):
         assert model(model.target.unsqueeze(0)).abs().max() < 1e-12  # f(x*) = 0
 
 
+@pytest.mark.parametrize("radial", [0.0, 2.0])
 @pytest.mark.parametrize("chart", ["coupling", "spline"])
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 10_000), dim=st.integers(1, 4), gain=st.floats(0.0, 0.15))
-def test_metric_generalized_jacobian_is_bounded_by_minus_mu(chart, seed, dim, gain):
+def test_metric_generalized_jacobian_is_bounded_by_minus_mu(chart, radial, seed, dim, gain):
     if chart == "spline" and dim == 1:
         return                                       # zuko's spline flow needs D >= 2 here
-    model = _random_model("metric", dim, seed, gain, chart)
+    model = _random_model("metric", dim, seed, gain, chart, radial)
     x = torch.randn(32, dim, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    x[0] = model.target                              # the radial term's r = 0 branch
+    x[1] = model.target + 1e-9
     F = metric_jacobians(model)(x).detach()
-    A = model.rate_matrix().detach()
+    designed = model.jacobian_hat(x).detach()
+    if not radial:
+        assert torch.equal(designed, -model.rate_matrix().detach().expand_as(designed))
     # float64 round-off grows with the conditioning of Θ = J_ψ; larger random weights (gain 0.3)
     # make flows so ill-conditioned (cond > 1e6) that float64 cannot check the identity at all
     tol = 1e-9 * (1 + torch.linalg.cond(model.chart(x)[1].detach()))
-    assert torch.all((F + A).abs().amax((1, 2)) <= tol)           # (Θ̇ + Θ ∂f/∂x)Θ⁻¹ = −A
+    assert torch.all((F - designed).abs().amax((1, 2)) <= tol)    # (Θ̇ + Θ ∂f/∂x)Θ⁻¹ = ∂g/∂y
     assert torch.all(_max_sym_eig(F) <= -MU + tol)
     with torch.no_grad():
         assert model(model.target.unsqueeze(0)).abs().max() < 1e-9
@@ -69,7 +75,7 @@ def test_metric_generalized_jacobian_is_bounded_by_minus_mu(chart, seed, dim, ga
 def test_coupling_chart_jacobian_and_numpy_path_are_the_autograd_ones(dim):
     """J_ψ carried through the couplings equals autograd's, and the numpy query path computes
     the same ψ, J_ψ and f as torch (float64), so ``Skill.velocity`` is the audited field."""
-    model = _random_model("metric", dim, 3, 0.3)
+    model = _random_model("metric", dim, 3, 0.3, radial=2.0)
     x = torch.randn(40, dim, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 2
     y, J = (v.detach() for v in model.flow.with_jacobian(x))
     tol = 1e-11 * float(J.abs().max())                  # float64 round-off, relative to J's size
@@ -129,3 +135,26 @@ def test_certified_models_train_from_the_cli(tmp_path, capsys):
                  "--subsample", "20", "--quiet", "--out", str(out)]) == 0
     assert main(["certify", str(out), "--grid", "8", "--samples", "20", "--strict"]) == 0
     assert "by construction" in capsys.readouterr().out
+
+
+def test_a_skill_file_from_before_the_radial_term_loads_with_it_off(tiny_default, tmp_path):
+    """A file written before ``chart_radial`` (no such option, no β, ρ in the state) loads
+    as the linear chart field; the same weights with the term on give another field."""
+    from ncds_drake.skills.base import load_skill
+
+    assert tiny_default.config.chart_radial > 0 and tiny_default.model.radial is not None
+    d = tiny_default.to_dict()
+    del d["model_config"]["chart_radial"]
+    del d["state_dict"]["radial"]
+    path = tmp_path / "before.skill"
+    torch.save(d, path)
+    old = load_skill(path)
+    assert old.config.chart_radial == 0 and old.model.radial is None
+    x = np.array([[-30.0, 10.0], [-5.0, -2.0]])
+    model = old.to(torch.float64).model
+    with torch.no_grad():
+        y, J = model.chart(torch.as_tensor((x - old.scaling.center) / old.scale))
+        y_star = model.flow(model.target[None])
+        linear = old.scale * torch.linalg.solve(J, -(y - y_star) @ model.rate_matrix().T)
+    np.testing.assert_allclose(old.velocity(x), linear.numpy(), rtol=1e-6)
+    assert np.abs(old.velocity(x) - tiny_default.velocity(x)).max() > 1e-3 * np.abs(linear.numpy()).max()

@@ -12,6 +12,7 @@ from ncds_drake.skills import load_skill
 from ncds_drake.systems.modulation_system import ModulationSystem
 
 SKILLS = Path(__file__).resolve().parent.parent / "models" / "skills"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def test_the_turn_keeps_the_speed_and_goes_from_f_to_the_target_direction():
@@ -51,25 +52,38 @@ def test_obstacles_stay_impenetrable_with_the_turn():
         assert np.all(np.sum(out * n, axis=1) >= -1e-9)
 
 
-def test_the_bundled_angle_field_stalls_on_its_obstacle_and_the_turn_frees_it():
+def modulated_ends(skill, steps: int = 1500) -> dict:
     """The obstacle scenario's cylinder on Angle's demo 0 (45 % along it, 40 mm inflated,
-    3.0756 mm per skill unit): integrated from demo 0's start the modulated field stops on
-    the cylinder's upstream boundary; turned towards the target first, it goes round and
-    reaches the target, never inside the inflated cylinder."""
-    skill = load_skill(SKILLS / "angle.skill")
+    3.0756 mm per skill unit): Euler steps of the modulated field from demo 0's start, as it
+    is (key False) and turned towards the target (True): (distance to the target at the end,
+    least clearance)."""
     demo = skill.dataset.positions[0]
     scale = 3.0756e-3
     cylinder = Cylinder(center=demo[int(0.45 * (len(demo) - 1))], radius=0.015 / scale, margin=0.025 / scale)
     ends = {}
     for target in (None, skill.target):
         x, least = demo[0].astype(float), np.inf
-        for _ in range(1500):
+        for _ in range(steps):
             x = x + 0.01 * modulate([cylinder], x, skill.velocity(x), 1.0, None, target)
             least = min(least, float(clearance([cylinder], x)))
-        assert least >= -1e-6
-        ends[target is None] = np.linalg.norm(x - skill.target)
-    assert ends[True] > 30.0                 # held on the boundary, ~100 mm from the target
-    assert ends[False] < 0.5                 # round the cylinder and home
+        ends[target is not None] = (float(np.linalg.norm(x - skill.target)), least)
+    return ends
+
+
+def test_a_field_that_stalls_on_its_obstacle_is_freed_by_the_turn():
+    """The Angle skill bundled before the radial term (tests/data, the linear chart field):
+    as it is, the modulated field stops on the cylinder's upstream boundary; turned towards
+    the target first, it goes round and reaches the target, never inside the cylinder."""
+    ends = modulated_ends(load_skill(DATA / "angle_linear_chart.skill"))
+    assert ends[False][0] > 30.0 and ends[False][1] >= -1e-6     # held on the boundary, ~100 mm off
+    assert ends[True][0] < 0.5 and ends[True][1] >= -1e-6        # round the cylinder and home
+
+
+def test_the_bundled_angle_field_goes_round_its_obstacle():
+    """The bundled skill (radial term on) reaches the target round the cylinder, turned or
+    not, never inside it."""
+    for distance, least in modulated_ends(load_skill(SKILLS / "angle.skill")).values():
+        assert distance < 0.5 and least >= -1e-6
 
 
 def test_the_system_takes_the_target():

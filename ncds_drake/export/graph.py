@@ -5,7 +5,8 @@ The skill's own modules are written for training: the coupling chart forms J_ψ 
 ``forward``, the latent chart checks its input. Here the same weights compute the same
 field ẋ(x) (B, D) → (B, D), in the dataset's units, in a form that traces into one graph:
 
-- ``metric`` on the coupling chart: f = J_ψ⁻¹ g(ψ(x)) with J_ψ⁻¹ applied layer by layer.
+- ``metric`` on the coupling chart: f = J_ψ⁻¹ g(ψ(x)) with J_ψ⁻¹ applied layer by layer
+  (g with its radial term, β and ρ constants of the graph).
   J_ψ = J_L ⋯ J_1 and each J_k is block triangular, [[I, 0], [∂b'/∂a, diag eˢ]], so
   J_k⁻¹ v keeps v_a and maps v_b ↦ e⁻ˢ ⊙ (v_b − (∂b'/∂a) v_a): nothing is formed or solved;
   the conditioner's value and tangents share one product per weight, as in ``Coupling``;
@@ -31,6 +32,7 @@ from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.fields.coupling import S_MAX, Coupling, CouplingChart
 from ncds_drake.fields.ncds import NCDS
 from ncds_drake.fields.potential import PotentialField
+from ncds_drake.fields.radial import radial_velocity
 from ncds_drake.latent.sheet import gated_chart_velocity
 from ncds_drake.skills.base import SkillBase
 
@@ -94,43 +96,57 @@ class CouplingStep(nn.Module):
         return self.join(va, (vb - (va.unsqueeze(1) @ db_da).squeeze(1)) / scale)
 
 
+class ChartVelocity(nn.Module):
+    """g(y) = −A (y − y*) − β φ(r)/r (y − y*) (``MetricField.chart_velocity``) with A, y*, β
+    and ρ as constants."""
+
+    def __init__(self, model: MetricField):
+        super().__init__()
+        with torch.no_grad():
+            self.register_buffer("y_star", model.flow(model.target[None]).detach().clone())
+            self.register_buffer("rate_t", model.rate_matrix().T.detach().clone())
+        self.beta, self.rho = model.radial_gains()
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        g = (self.y_star - y) @ self.rate_t
+        if self.beta > 0:
+            g = g + radial_velocity(y - self.y_star, self.beta, self.rho)
+        return g
+
+
 class MetricCoupling(nn.Module):
-    """f(x) = J_ψ(x)⁻¹ (−A (ψ(x) − ψ(x*))) on the coupling chart, model units."""
+    """f(x) = J_ψ(x)⁻¹ g(ψ(x)) on the coupling chart, model units."""
 
     def __init__(self, model: MetricField):
         super().__init__()
         self.steps = nn.ModuleList(CouplingStep(layer) for layer in model.flow.couplings)
-        with torch.no_grad():
-            self.register_buffer("y_star", model.flow(model.target[None]).detach().clone())
-            self.register_buffer("rate_t", model.rate_matrix().T.detach().clone())
+        self.chart_velocity = ChartVelocity(model)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         saved = []
         for step in self.steps:
             x, scale, db_da = step(x)
             saved.append((scale, db_da))
-        v = (self.y_star - x) @ self.rate_t
+        v = self.chart_velocity(x)
         for step, (scale, db_da) in zip(reversed(self.steps), reversed(saved)):
             v = step.solve(v, scale, db_da)
         return v
 
 
 class MetricSpline(nn.Module):
-    """f(x) = J_ψ(x)⁻¹ (−A (ψ(x) − ψ(x*))) on the spline chart; J_ψ column by column, one
-    forward-mode JVP each (``vmap`` of ``jacfwd`` does not trace here)."""
+    """f(x) = J_ψ(x)⁻¹ g(ψ(x)) on the spline chart; J_ψ column by column, one forward-mode
+    JVP each (``vmap`` of ``jacfwd`` does not trace here)."""
 
     def __init__(self, model: MetricField):
         super().__init__()
         self.flow = model.flow
-        with torch.no_grad():
-            self.register_buffer("y_star", model.flow(model.target[None]).detach().clone())
-            self.register_buffer("rate_t", model.rate_matrix().T.detach().clone())
-            self.register_buffer("basis", torch.eye(model.config.dim, dtype=self.y_star.dtype))
+        self.chart_velocity = ChartVelocity(model)
+        self.register_buffer("basis", torch.eye(model.config.dim, dtype=self.chart_velocity.y_star.dtype))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.flow(x)
         columns = [torch.func.jvp(self.flow, (x,), (e.expand_as(x),))[1] for e in self.basis]
-        return solve(torch.stack(columns, dim=-1), (self.y_star - y) @ self.rate_t)
+        return solve(torch.stack(columns, dim=-1), self.chart_velocity(y))
 
 
 def solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

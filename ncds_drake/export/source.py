@@ -4,7 +4,8 @@ For the default skill (a plain skill on the ``metric`` model with the coupling c
 field is a fixed, small computation (``graph.MetricCoupling``):
 
     u = (x − c)/s,  y = ψ(u) layer by layer, saving each layer's eˢ and ∂b'/∂a,
-    v = −A (y − ψ(x*)),  v ← J_k⁻¹ v for k = L … 1,  ẋ = s · v,
+    e = y − ψ(x*),  v = −A e − β φ(‖e‖)/‖e‖ · e (``fields.radial``; β = 0: off),
+    v ← J_k⁻¹ v for k = L … 1,  ẋ = s · v,
 
 with J_k⁻¹ v = [v_a; e⁻ˢ ⊙ (v_b − (∂b'/∂a)ᵀ v_a)] (the couplings' block-triangular
 Jacobians). Written out in C++ with fixed sizes, one query is a few tens of thousands of
@@ -30,6 +31,7 @@ from ncds_drake.export.package import describe
 from ncds_drake.export.parity import STATES, TOLERANCE, parity_states, reference_velocity, relative_error
 from ncds_drake.fields.contraction_metric import MetricField
 from ncds_drake.fields.coupling import S_MAX, CouplingChart
+from ncds_drake.fields.radial import TINY
 from ncds_drake.files import atomic_write
 from ncds_drake.skills.base import SkillBase
 
@@ -133,6 +135,13 @@ inline bool Velocity(const double* x, double* xdot) {
     v[j] = 0.0;
     for (int i = 0; i < kDim; ++i) v[j] += (kYStar[i] - y[i]) * kRateT[i * kDim + j];
   }
+  if (kRadialBeta > 0.0) {
+    double r2 = kRadialTiny;
+    for (int i = 0; i < kDim; ++i) r2 += (y[i] - kYStar[i]) * (y[i] - kYStar[i]);
+    const double r = std::sqrt(r2);
+    const double gain = kRadialBeta * std::expm1(-r / kRadialRho) * kRadialRho / r;
+    for (int i = 0; i < kDim; ++i) v[i] += gain * (y[i] - kYStar[i]);
+  }
   for (int l = kLayers - 1; l >= 0; --l) {
     const double* va = kKeepFirst[l] ? v : v + kMove;
     double* vb = kKeepFirst[l] ? v + kKeep : v;
@@ -180,8 +189,12 @@ def source_text(skill: SkillBase, name: str) -> str:
     text += array("kTarget", skill.target, "[kDim]")
     text += array("kStart", skill.dataset.positions[0][0], "[kDim]")
     text += f"inline constexpr double kDt = {float(skill.dataset.dt)!r};\n"
-    text += array("kYStar", field.y_star.numpy(), "[kDim]")
-    text += array("kRateT", field.rate_t.numpy(), "[kDim * kDim]")
+    text += array("kYStar", field.chart_velocity.y_star.numpy(), "[kDim]")
+    text += array("kRateT", field.chart_velocity.rate_t.numpy(), "[kDim * kDim]")
+    beta, rho = field.chart_velocity.beta, field.chart_velocity.rho
+    text += (f"inline constexpr double kRadialBeta = {beta!r};\n"
+             f"inline constexpr double kRadialRho = {rho!r};\n"
+             f"inline constexpr double kRadialTiny = {TINY!r};\n")
     text += layer_arrays(steps)
     return text + BODY + f"\n}}  // namespace {NAMESPACE}\n"
 

@@ -26,6 +26,7 @@ CHARTS = ("coupling", "spline")
 MAX_NODES = 1024          # Gauss–Legendre nodes K: exact to degree 2K − 1 (K = 8 agreed with dopri5 to 1e-8)
 MAX_WEIGHTS = 10 ** 8     # weights of the networks (400 MB in float32): a guard against a typo, not a model limit
 RATE = 4.0  # the default certified rate μ of ``default_config``, per mean demonstration duration
+RADIAL = 2.0  # the default start β of the metric chart's radial term (``default_config``)
 
 
 @dataclass
@@ -53,6 +54,7 @@ class FieldConfig:
     chart_width: int = 64           # random features and hidden units of each coupling's conditioner
     chart_bandwidth: float = 0.5    # length scale of the random features (model units)
     chart_regularisation: float = 0.03  # weight λ of the chart's near-isometry penalty (contraction_metric.py)
+    chart_radial: float = 0.0       # start value of β of the chart's radial term (fields/radial.py); 0 = off
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -100,6 +102,9 @@ class FieldConfig:
                             f">= 0, got {self.chart_layers}, {self.chart_width}, {self.chart_bandwidth}, "
                             f"{self.chart_regularisation}")
 
+        if not (math.isfinite(self.chart_radial) and self.chart_radial >= 0):
+            raise NCDSError(f"chart_radial (the radial term's start β) must be finite and >= 0, got {self.chart_radial}")
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
@@ -109,8 +114,11 @@ class FieldConfig:
 def default_config(dataset, **overrides) -> FieldConfig:
     """The product default for ``dataset``: the certified ``metric`` model with rate
     μ = RATE / T, T the demonstrations' mean duration, so every shape gets the same number
-    of e-folds per demonstration whatever its speed (``overrides`` replace any field)."""
+    of e-folds per demonstration whatever its speed, and the chart's radial term on
+    (start β = RADIAL; ``overrides`` replace any field)."""
     options = {"model": "metric", **overrides}
     if options["model"] in ("metric", "potential") and "epsilon" not in overrides:
         options["epsilon"] = RATE / dataset.duration()
+    if options["model"] == "metric":
+        options.setdefault("chart_radial", RADIAL)
     return FieldConfig(dim=dataset.dim, **options)

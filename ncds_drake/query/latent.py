@@ -23,14 +23,14 @@ import numpy as np
 import torch
 
 from ncds_drake.errors import NCDSError
-from ncds_drake.fields.contraction_metric import MetricField
+from ncds_drake.fields.contraction_metric import MetricField, chart_field_np
 from ncds_drake.latent.flows import SplineFlow
 from ncds_drake.latent.sheet import gated_chart_velocity_np
 
 
 def metric_spline_field(skill):
     """z ↦ f(z) (B, d) of a plain skill whose model is the metric field on the spline chart,
-    in float64 numpy (``MetricField.inference``: f = J_ψ⁻¹ (−A (ψ − ψ(x*)))), or None."""
+    in float64 numpy (``MetricField.inference``: f = J_ψ⁻¹ g(ψ)), or None."""
     model = skill.model
     if not isinstance(model, MetricField) or not isinstance(model.flow, SplineFlow):
         return None
@@ -38,14 +38,11 @@ def metric_spline_field(skill):
     if chart is None:
         return None
     with torch.no_grad():
-        A_t = model.rate_matrix().double().numpy().T.copy()
+        A = model.rate_matrix().double().numpy()
     y_star = chart.with_jacobian(model.target.double().numpy()[None])[0]
+    field = chart_field_np(chart.with_jacobian, A, y_star, *model.radial_gains())
     center, scale = np.asarray(skill.scaling.center, dtype=np.float64), float(skill.scaling.scale)
-
-    def field(z: np.ndarray) -> np.ndarray:
-        y, J = chart.with_jacobian((z - center) / scale)
-        return scale * np.linalg.solve(J, ((y_star - y) @ A_t)[..., None])[..., 0]
-    return field
+    return lambda z: scale * field((z - center) / scale)
 
 
 def latent_field(skill):
